@@ -1,0 +1,54 @@
+"""Shared fixtures: the Mitsuba variant (``llvm_ad_rgb`` unless ``PICA_MI_VARIANT`` says
+otherwise), Dr.Jit state cleared after every test, and paths to the shared assets."""
+from __future__ import annotations
+
+import gc
+import os
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+SHARED = REPO.parent / "shared"
+ICT_DIR = SHARED / "assets" / "ict-facekit"
+
+
+def _test_variant() -> str:
+    return os.environ.get("PICA_MI_VARIANT", "llvm_ad_rgb")
+
+
+@pytest.fixture(scope="session")
+def variant_name() -> str:
+    import pica_mi
+
+    return pica_mi.set_variant(_test_variant())
+
+
+@pytest.fixture
+def variant(variant_name):
+    """Use in any test that runs Dr.Jit/Mitsuba code; clears Dr.Jit state afterwards."""
+    import drjit as dr
+    import mitsuba as mi
+
+    if mi.variant() != variant_name:
+        mi.set_variant(variant_name)
+    yield variant_name
+    gc.collect()
+    gc.collect()
+    dr.sync_thread()
+    dr.flush_malloc_cache()
+    dr.detail.clear_registry() if hasattr(dr.detail, "clear_registry") else None
+
+
+@pytest.fixture(scope="session")
+def ict_dir() -> Path:
+    if not (ICT_DIR / "ict_facekit.npz").exists():
+        pytest.skip(f"ICT-FaceKit assets not found at {ICT_DIR}")
+    return ICT_DIR
+
+
+@pytest.fixture
+def rng():
+    import numpy as np
+
+    return np.random.default_rng(1234)
