@@ -6,14 +6,15 @@ variant is set.
 
 | name            | kind       | module        |
 |-----------------|------------|---------------|
-| ``pica_raster`` | integrator | ``raster.py`` |
+| ``pica_raster`` | integrator | ``raster.py``        |
+| ``pica_opencv`` | sensor     | ``opencv_sensor.py`` |
 """
 from __future__ import annotations
 
 import importlib
 import sys
 
-PLUGIN_MODULES = ["raster"]
+PLUGIN_MODULES = ["raster", "opencv_sensor"]
 
 _registered_for: set[str] = set()
 

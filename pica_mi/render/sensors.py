@@ -1,0 +1,62 @@
+"""Mitsuba sensors for capture cameras.
+
+A :class:`pica_mi.capture.Camera` (OpenCV convention) becomes Mitsuba's ``perspective`` sensor
+when it has square pixels, no skew and no distortion (so that Mitsuba's C++ integrators, such
+as the path tracer of the synthetic capture stage, can use it), and pica-mi's ``pica_opencv``
+sensor otherwise. Both map the OpenCV pixel (u, v) (centres at integers) to the film position
+(u + 0.5, v + 0.5); the conversions live in :mod:`pica_mi.capture.conventions`.
+"""
+from __future__ import annotations
+
+from pica_mi.capture.conventions import mitsuba_perspective_params, opencv_c2w
+
+
+def film_dict(width: int, height: int, pixel_format: str = "rgba", rfilter: str = "box") -> dict:
+    return {
+        "type": "hdrfilm",
+        "width": int(width),
+        "height": int(height),
+        "pixel_format": pixel_format,
+        "component_format": "float32",
+        "rfilter": {"type": rfilter},
+        "sample_border": False,
+    }
+
+
+def sensor_dict(camera, spp: int = 1, pixel_format: str = "rgba", rfilter: str = "box",
+                sampler: str = "independent", near_clip: float = 1.0, far_clip: float = 1e5,
+                force_opencv: bool = False) -> dict:
+    """A ``mi.load_dict`` description of a sensor that sees exactly what ``camera`` sees.
+
+    ``near_clip``/``far_clip`` (perspective sensor only) are in scene units.
+    """
+    import mitsuba as mi
+
+    common = {
+        "film": film_dict(camera.width, camera.height, pixel_format, rfilter),
+        "sampler": {"type": sampler, "sample_count": int(spp)},
+    }
+    exact = not (camera.has_distortion or camera.skew != 0.0
+                 or abs(camera.fx - camera.fy) > 1e-9 * abs(camera.fy))
+    if exact and not force_opencv:
+        p = mitsuba_perspective_params(camera)
+        return {
+            "type": "perspective",
+            "fov": p["fov"],
+            "fov_axis": p["fov_axis"],
+            "principal_point_offset_x": p["principal_point_offset_x"],
+            "principal_point_offset_y": p["principal_point_offset_y"],
+            "to_world": mi.ScalarTransform4f(p["to_world"].tolist()),
+            "near_clip": float(near_clip),
+            "far_clip": float(far_clip),
+            **common,
+        }
+    k1, k2, p1, p2, k3 = (float(v) for v in camera.dist)
+    return {
+        "type": "pica_opencv",
+        "fx": camera.fx, "fy": camera.fy, "cx": camera.cx, "cy": camera.cy,
+        "skew": camera.skew,
+        "k1": k1, "k2": k2, "p1": p1, "p2": p2, "k3": k3,
+        "to_world": mi.ScalarTransform4f(opencv_c2w(camera.R, camera.t).tolist()),
+        **common,
+    }

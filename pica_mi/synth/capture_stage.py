@@ -1,0 +1,227 @@
+"""``pica-mi synth``: render a synthetic multi-view face capture with Mitsuba's path tracer.
+
+Output is a capture in the Multiface layout (see :mod:`pica_mi.capture.multiface`) plus a
+``manifest.json`` with the ground truth: identity and expression weights, head poses, the
+per-camera colour model and the configuration. A multi-identity corpus is a folder of such
+captures with a ``corpus.json`` listing them.
+"""
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+from tqdm.auto import tqdm
+
+from pica_mi.synth.presets import SynthConfig
+
+
+def euler_rotation(yaw: float, pitch: float, roll: float) -> np.ndarray:
+    """Rotation (3, 3) from angles in radians: yaw about +Y, pitch about +X, roll about +Z."""
+    cy, sy = np.cos(yaw), np.sin(yaw)
+    cp, sp = np.cos(pitch), np.sin(pitch)
+    cr, sr = np.cos(roll), np.sin(roll)
+    Ry = np.array([[cy, 0, sy], [0, 1, 0], [-sy, 0, cy]])
+    Rx = np.array([[1, 0, 0], [0, cp, -sp], [0, sp, cp]])
+    Rz = np.array([[cr, -sr, 0], [sr, cr, 0], [0, 0, 1]])
+    return Ry @ Rx @ Rz
+
+
+def frame_schedule(cfg: SynthConfig, expression_names, rng) -> list[tuple[str, str, dict, np.ndarray]]:
+    """(segment, frame id, expression weights, head pose (3, 4)) for every frame to render."""
+    known = set(expression_names)
+    out, frame_no = [], 0
+    for segment, peak in cfg.segments.items():
+        missing = [k for k in peak if k not in known]
+        if missing:
+            raise ValueError(f"segment {segment}: the head model has no expression(s) {missing}")
+        n = cfg.frames_per_segment
+        for i in range(n):
+            if cfg.monocular:
+                s = i / max(n - 1, 1)
+                weights = {
+                    "jawOpen": float(0.45 * (1 + np.sin(2 * np.pi * 3.1 * s + 0.4)) * rng.uniform(0.6, 1.0)),
+                    "mouthSmile_L": float(0.3 * (1 + np.sin(2 * np.pi * 0.8 * s))),
+                    "mouthSmile_R": float(0.3 * (1 + np.sin(2 * np.pi * 0.8 * s + 0.3))),
+                    "eyeBlink_L": 1.0 if i % 17 == 8 else 0.0,
+                    "eyeBlink_R": 1.0 if i % 17 == 8 else 0.0,
+                    "browInnerUp": float(0.4 * max(0.0, np.sin(2 * np.pi * 1.3 * s))),
+                }
+                weights = {k: v for k, v in weights.items() if k in known and v > 0}
+                yaw = np.radians(cfg.head_motion_deg) * 4 * np.sin(2 * np.pi * 0.6 * s)
+                pitch = np.radians(cfg.head_motion_deg) * np.sin(2 * np.pi * 0.9 * s + 1.0)
+                roll = np.radians(cfg.head_motion_deg) * 0.5 * np.sin(2 * np.pi * 0.4 * s)
+            else:
+                ramp = (i + 1) / n
+                weights = {k: float(np.clip(v * ramp + rng.normal(0, 0.03), 0, 1)) for k, v in peak.items()}
+                yaw, pitch, roll = np.radians(rng.normal(0, cfg.head_motion_deg, size=3) * [1, 0.6, 0.3])
+            pose = np.zeros((3, 4))
+            pose[:, :3] = euler_rotation(yaw, pitch, roll)
+            pose[:, 3] = rng.normal(0, cfg.head_motion_mm, size=3)
+            out.append((segment, f"{frame_no:06d}", weights, pose))
+            frame_no += 1
+    return out
+
+
+def identity_weights(head, index: int, seed: int) -> np.ndarray:
+    """(I,) identity-mode weights of synthetic person ``index`` (person 0 of a single-identity
+    capture is still a random person, not the mean head)."""
+    rng = np.random.default_rng([seed, 7, index])
+    n = len(head.identity_names)
+    w = np.zeros(n, np.float32)
+    k = min(n, 12)
+    w[:k] = rng.normal(0, 0.9, size=k)
+    return np.clip(w, -2.0, 2.0)
+
+
+class CaptureStage:
+    """One person on the stage: the head mesh in Mitsuba, the lights, the cameras."""
+
+    def __init__(self, head, albedo: np.ndarray, cameras, spp: int, seed: int):
+        import mitsuba as mi
+
+        from pica_mi.render.mesh import mitsuba_mesh
+        from pica_mi.render.sensors import sensor_dict
+        from pica_mi.synth.stage import stage_emitters
+
+        self.head = head
+        self.cameras = cameras
+        self.spp = spp
+        self.render_index, render_uvs, render_faces = head.render_mesh()
+        bsdf = {
+            "type": "roughplastic",
+            "distribution": "ggx",
+            "alpha": 0.35,
+            "int_ior": 1.44,
+            "diffuse_reflectance": {"type": "bitmap", "bitmap": mi.Bitmap(albedo),
+                                    "raw": True, "filter_type": "bilinear"},
+        }
+        positions = head.vertices[self.render_index]
+        mesh = mitsuba_mesh("head", positions, render_faces, render_uvs, bsdf=bsdf)
+        scene = {"type": "scene",
+                 "integrator": {"type": "path", "max_depth": 4, "hide_emitters": True},
+                 "head": mesh, **stage_emitters(seed)}
+        for i, cam in enumerate(cameras):
+            scene[f"sensor_{i:03d}"] = sensor_dict(cam, spp=spp, rfilter="box")
+        self.scene = mi.load_dict(scene)
+        self.params = mi.traverse(self.scene)
+
+    def set_shape(self, vertices_world: np.ndarray) -> None:
+        import drjit as dr
+        import mitsuba as mi
+
+        p = np.ascontiguousarray(vertices_world[self.render_index].T, np.float32)
+        self.params["head.vertex_positions"] = dr.ravel(mi.Point3f(p))
+        self.params.update()
+
+    def render(self, camera_index: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
+        """(rgb (H, W, 3) premultiplied linear, alpha (H, W))."""
+        import mitsuba as mi
+
+        img = np.array(mi.render(self.scene, sensor=camera_index, seed=seed, spp=self.spp))
+        return img[..., :3], img[..., 3]
+
+
+def synthesize(cfg: SynthConfig, out: str | Path, progress: bool = True) -> Path:
+    """Render the capture (or, with several identities, the corpus) described by ``cfg``."""
+    from pica_mi.head import coarse_mesh, load_head
+
+    out = Path(out)
+    if cfg.n_cameras < 1 or cfg.width < 8 or cfg.height < 8 or cfg.spp < 1:
+        raise ValueError("synth needs at least 1 camera, 8x8 pixels and 1 sample per pixel")
+    if cfg.n_identities < 1 or cfg.frames_per_segment < 1 or not cfg.segments:
+        raise ValueError("synth needs at least one identity, one segment and one frame")
+    t0 = time.time()
+    head = load_head(cfg.head)
+    coarse, _ = coarse_mesh(head, target_vertices=cfg.coarse_vertices)
+    if cfg.n_identities == 1:
+        _synthesize_identity(cfg, head, coarse, 0, out, progress)
+    else:
+        out.mkdir(parents=True, exist_ok=True)
+        names = []
+        for k in range(cfg.n_identities):
+            name = f"identity{k:03d}"
+            _synthesize_identity(cfg, head, coarse, k, out / name, progress)
+            names.append(name)
+        _write_json(out / "corpus.json", {
+            "format": "pica-mi corpus", "version": 1, "identities": names,
+            "config": cfg.to_json(), "seconds": round(time.time() - t0, 1)})
+    return out
+
+
+def _write_json(path: Path, data: dict) -> None:
+    import os
+
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(json.dumps(data, indent=1))
+    os.replace(tmp, path)
+
+
+def _synthesize_identity(cfg: SynthConfig, head, coarse, index: int, out: Path, progress: bool):
+    from pica_mi.capture.multiface import MultifaceWriter
+    from pica_mi.synth.albedo import make_albedo
+    from pica_mi.synth.rig import dome_rig
+    from pica_mi.synth.stage import background_image, camera_colours
+    from pica_mi.synth.unwrap import TextureUnwrapper
+
+    t0 = time.time()
+    seed = cfg.seed * 1000 + index
+    rng = np.random.default_rng([cfg.seed, index])
+    id_w = identity_weights(head, index, cfg.seed)
+    albedo = make_albedo(head, seed=seed, size=cfg.albedo_size)
+    if cfg.monocular:
+        cameras = dome_rig(1, cfg.width, cfg.height, radius=700.0, cap_deg=1.0,
+                           fov_y_deg=26.0, seed=cfg.seed, first_id=0)
+    else:
+        cameras = dome_rig(cfg.n_cameras, cfg.width, cfg.height, seed=cfg.seed)
+    colours = camera_colours(len(cameras), cfg.seed)
+    backgrounds = [background_image(cfg.width, cfg.height, cfg.seed * 100 + k)
+                   for k in range(len(cameras))]
+    schedule = frame_schedule(cfg, head.expression_names, rng)
+
+    writer = MultifaceWriter(out)
+    writer.write_cameras(cameras)
+    for cam, bg in zip(cameras, backgrounds):
+        writer.write_background(cam.id, bg)
+    stage = CaptureStage(head, albedo, cameras, cfg.spp, seed)
+    unwrapper = TextureUnwrapper(coarse.faces, coarse.uvs, coarse.face_uvs, cfg.unwrap_size)
+    frames_meta: dict = {}
+    bar = tqdm(total=len(schedule) * len(cameras), disable=not progress, unit="img",
+               desc=f"synth {out.name}")
+    for f_index, (segment, frame, weights, pose) in enumerate(schedule):
+        dense = head.shape(identity=id_w, expression=weights)
+        stage.set_shape(dense @ pose[:, :3].T + pose[:, 3])
+        images, masks = [], []
+        for c, cam in enumerate(cameras):
+            rgb, alpha = stage.render(c, seed=(f_index * 7919 + c) & 0x7FFFFFFF)
+            composite = rgb + (1.0 - alpha[..., None]) * backgrounds[c]
+            observed = colours[c].apply(composite)
+            writer.write_image(segment, frame, cam.id, observed)
+            writer.write_mask(segment, frame, cam.id, alpha)
+            images.append(observed)
+            masks.append(alpha)
+            bar.update(1)
+        tracked = coarse.shape(identity=id_w, expression=weights).astype(np.float32)
+        writer.write_tracked_mesh(segment, frame, tracked, coarse.faces, coarse.uvs, coarse.face_uvs)
+        writer.write_head_pose(segment, frame, pose)
+        texture, _ = unwrapper(images, cameras, tracked @ pose[:, :3].T + pose[:, 3], masks=masks)
+        writer.write_texture(segment, frame, texture)
+        frames_meta.setdefault(segment, {})[frame] = {
+            "expression": weights, "head_pose": pose.tolist()}
+    bar.close()
+    writer.write_manifest({
+        "format": "pica-mi synthetic capture",
+        "version": 1,
+        "units": "mm",
+        "config": cfg.to_json(),
+        "identity": {"index": index, "seed": seed,
+                     "weights": {n: float(w) for n, w in zip(head.identity_names, id_w) if w}},
+        "albedo_seed": seed,
+        "frames": frames_meta,
+        "cameras": {cam.id: colours[k].to_json() for k, cam in enumerate(cameras)},
+        "tracked_mesh": {"vertices": int(len(coarse.vertices)), "faces": int(len(coarse.faces))},
+        "texture_size": cfg.unwrap_size,
+        "seconds": round(time.time() - t0, 1),
+    })
+    return out

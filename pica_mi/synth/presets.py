@@ -1,0 +1,67 @@
+"""Synthetic capture presets: what is captured (identities, expression segments, cameras)."""
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field
+
+#: Expression segments of a capture script, named like Multiface's: segment -> peak weights.
+PICA_SEGMENTS: dict[str, dict[str, float]] = {
+    "E001_neutral": {},
+    "E002_jaw_open": {"jawOpen": 0.9},
+    "E003_smile": {"mouthSmile_L": 0.9, "mouthSmile_R": 0.9},
+    "E004_blink": {"eyeBlink_L": 1.0, "eyeBlink_R": 1.0},
+    "E005_brows_up": {"browInnerUp": 0.9, "browOuterUp_L": 0.8, "browOuterUp_R": 0.8},
+    "E006_smile_open": {"mouthSmile_L": 0.7, "mouthSmile_R": 0.7, "jawOpen": 0.5},
+    "E007_wink_left": {"eyeBlink_L": 1.0, "mouthSmile_L": 0.5},
+    "E008_surprise": {"jawOpen": 0.6, "browInnerUp": 1.0, "browOuterUp_L": 1.0,
+                      "browOuterUp_R": 1.0},
+}
+
+PVA_SEGMENTS = {k: PICA_SEGMENTS[k] for k in ("E001_neutral", "E002_jaw_open", "E003_smile")}
+
+
+@dataclass
+class SynthConfig:
+    """Everything that determines a synthetic capture (stored in its manifest)."""
+
+    preset: str = "pica"
+    head: str = "procedural"  # "procedural" or a path to an ICT-FaceKit npz/folder
+    n_cameras: int = 40
+    width: int = 128
+    height: int = 128
+    spp: int = 16
+    n_identities: int = 1
+    segments: dict = field(default_factory=lambda: dict(PICA_SEGMENTS))
+    frames_per_segment: int = 3
+    albedo_size: int = 256
+    unwrap_size: int = 256
+    coarse_vertices: int = 2000
+    head_motion_deg: float = 4.0
+    head_motion_mm: float = 4.0
+    monocular: bool = False
+    seed: int = 0
+
+    def to_json(self) -> dict:
+        return asdict(self)
+
+
+def preset(name: str, **overrides) -> SynthConfig:
+    """``pica`` (one person, 8 expression segments, 40 cameras), ``pva`` (several people, a
+    few expressions each), ``monocular`` (one moving camera, a talking-head sequence)."""
+    if name == "pica":
+        cfg = SynthConfig(preset="pica")
+    elif name == "pva":
+        cfg = SynthConfig(preset="pva", n_identities=8, segments=dict(PVA_SEGMENTS),
+                          frames_per_segment=1)
+    elif name == "monocular":
+        cfg = SynthConfig(preset="monocular", n_cameras=1, monocular=True,
+                          segments={"S001_talking": {}}, frames_per_segment=48,
+                          head_motion_deg=6.0)
+    else:
+        raise ValueError(f"unknown synth preset '{name}'; choose pica, pva or monocular")
+    for k, v in overrides.items():
+        if v is None:
+            continue
+        if not hasattr(cfg, k):
+            raise ValueError(f"unknown synth option '{k}'")
+        setattr(cfg, k, v)
+    return cfg

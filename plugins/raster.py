@@ -1,0 +1,138 @@
+"""``pica_raster``: screen-space buffers of the visible surface, rasterizer style."""
+from __future__ import annotations
+
+import drjit as dr
+import mitsuba as mi
+
+#: Buffer name -> number of channels, in output order (after RGB and alpha).
+BUFFER_CHANNELS = {
+    "mask": 1,
+    "uv": 2,
+    "position": 3,
+    "normal": 3,
+    "depth": 1,
+    "triangle_id": 1,
+}
+
+
+class RasterIntegrator(mi.ad.integrators.common.ADIntegrator):
+    r"""
+    Rasterizer-style integrator: one primary hit per pixel, no light transport.
+
+    RGB is the output of the surface shader attached to the hit shape (its BSDF's
+    ``eval_diffuse_reflectance``: for Mitsuba's ``diffuse`` the albedo, for
+    ``pica_pixel_decoder`` the decoded colour), alpha is coverage, and the requested buffers
+    follow as AOV channels in the order of :data:`BUFFER_CHANNELS`.
+
+    Gradients reach vertex positions as a rasterizer's do: the ray through a fixed pixel is
+    intersected with Mitsuba's default differentiable ``ray_intersect``, so the hit's
+    barycentrics, hence ``uv``, ``position`` and ``depth``, move with the vertices
+    (``mi.RayFlags.FollowShape`` would freeze the barycentrics instead). Coverage is
+    piecewise constant: silhouette gradients need a projective integrator
+    (see :func:`pica_mi.render.raster.render_mask_projective`).
+
+    .. pluginparameters::
+
+     * - buffers
+       - |string|
+       - Comma-separated subset of ``mask, uv, position, normal, depth, triangle_id``
+         (Default: all of them)
+     * - pixel_center
+       - |bool|
+       - Trace exactly through pixel centres (Default: true). When false, the sensor's
+         sampler jitters the sample inside the pixel and buffers are averaged.
+     * - shade
+       - |bool|
+       - Evaluate the attached shader for the RGB channels (Default: true)
+
+    ``depth`` is the camera-space z of the hit (distance along the sensor's optical axis), 0
+    where nothing is hit; ``triangle_id`` is the primitive index, -1 where nothing is hit;
+    ``normal`` is the world-space shading normal.
+    """
+
+    def __init__(self, props: mi.Properties):
+        props_max_depth = props.get("max_depth", 1)
+        super().__init__(props)
+        self.max_depth = props_max_depth
+        names = props.get("buffers", ",".join(BUFFER_CHANNELS))
+        self.buffers = [n.strip() for n in names.split(",") if n.strip()]
+        unknown = [n for n in self.buffers if n not in BUFFER_CHANNELS]
+        if unknown:
+            raise ValueError(
+                f"pica_raster: unknown buffer(s) {unknown}; choose from {list(BUFFER_CHANNELS)}"
+            )
+        self.buffers = [n for n in BUFFER_CHANNELS if n in self.buffers]
+        self.pixel_center = props.get("pixel_center", True)
+        self.shade = props.get("shade", True)
+
+    def aov_names(self):
+        suffixes = {1: [""], 2: [".u", ".v"], 3: [".x", ".y", ".z"]}
+        names = []
+        for name in self.buffers:
+            names += [name + s for s in suffixes[BUFFER_CHANNELS[name]]]
+        return names
+
+    def sample_rays(self, scene, sensor, sampler):
+        if not self.pixel_center:
+            return super().sample_rays(scene, sensor, sampler)
+        film = sensor.film()
+        film_size = film.crop_size()
+        spp = sampler.sample_count()
+        idx = dr.arange(mi.UInt32, dr.prod(film_size) * spp) // spp
+        pos = mi.Vector2i()
+        pos.y = idx // film_size[0]
+        pos.x = idx - pos.y * film_size[0]
+        pos += mi.Vector2i(film.crop_offset())
+        pos_f = mi.Vector2f(pos) + 0.5
+        # consume the sampler's dimensions as the base class would, keeping seeds comparable
+        sampler.next_2d()
+        scale = dr.rcp(mi.ScalarVector2f(film.size()))
+        with dr.resume_grad():
+            ray, weight = sensor.sample_ray_differential(
+                time=sensor.shutter_open(),
+                sample1=0.0,
+                sample2=pos_f * scale,
+                sample3=mi.Vector2f(0.5),
+            )
+        return ray, weight, mi.Vector2f(pos)
+
+    def sample(self, mode, scene, sampler, ray, depth=None, δL=None, δaovs=None,
+               state_in=None, active=True, **kwargs):
+        active = mi.Bool(active)
+        si = scene.ray_intersect(ray, ray_flags=mi.RayFlags.All, coherent=True, active=active)
+        hit = active & si.is_valid()
+
+        if self.shade:
+            bsdf = si.bsdf(ray)
+            rgb = bsdf.eval_diffuse_reflectance(si, hit)
+            L = dr.select(hit, mi.Spectrum(rgb), mi.Spectrum(0.0))
+        else:
+            L = mi.Spectrum(0.0)
+
+        aovs = []
+        for name in self.buffers:
+            if name == "mask":
+                aovs.append(dr.select(hit, mi.Float(1.0), mi.Float(0.0)))
+            elif name == "uv":
+                aovs += [dr.select(hit, si.uv.x, 0.0), dr.select(hit, si.uv.y, 0.0)]
+            elif name == "position":
+                aovs += [dr.select(hit, si.p[i], 0.0) for i in range(3)]
+            elif name == "normal":
+                aovs += [dr.select(hit, si.sh_frame.n[i], 0.0) for i in range(3)]
+            elif name == "depth":
+                aovs.append(dr.select(hit, dr.dot(si.p - self._origin, self._forward), 0.0))
+            elif name == "triangle_id":
+                aovs.append(dr.select(hit, mi.Float(si.prim_index), -1.0))
+        return L, hit, aovs, None
+
+    def prepare(self, sensor, seed=0, spp=0, aovs=[]):
+        to_world = sensor.world_transform()
+        self._forward = dr.normalize(to_world @ mi.Vector3f(0.0, 0.0, 1.0))
+        self._origin = to_world @ mi.Point3f(0.0, 0.0, 0.0)
+        return super().prepare(sensor, seed, spp, aovs)
+
+    def to_string(self):
+        return f"RasterIntegrator[buffers={self.buffers}, pixel_center={self.pixel_center}]"
+
+
+mi.register_integrator("pica_raster", lambda props: RasterIntegrator(props))
