@@ -7,7 +7,10 @@ has a variant set when the package is imported, the plugins are registered right
 """
 from __future__ import annotations
 
-from pica_mi.variant import LLVMVersionError, check_llvm, choose_variant, set_variant
+from pica_mi.variant import (LLVMVersionError, check_llvm, choose_variant, prefer_system_llvm,
+                             set_variant)
+
+prefer_system_llvm()
 
 __version__ = "0.1.0"
 __all__ = ["set_variant", "choose_variant", "check_llvm", "LLVMVersionError", "__version__"]

@@ -1,11 +1,13 @@
 """Choice of the Mitsuba variant, and the LLVM check that must run before any kernel.
 
-Dr.Jit's LLVM backend needs libLLVM 17 or newer (Debian's ``libllvm19`` works). With an older
+Dr.Jit 1.5's LLVM backend aborts the process with libLLVM 14-16 ("Cannot select ...
+fminimum"); pica-mi requires 17 or newer and is tested with Debian's ``libllvm19``. With an older
 libLLVM the whole process aborts inside LLVM on the first kernel, so :func:`check_llvm` asks
 ``drjit.detail.llvm_version()`` (which is safe) first and raises :class:`LLVMVersionError`.
 """
 from __future__ import annotations
 
+import glob
 import os
 import shutil
 
@@ -17,6 +19,37 @@ MIN_LLVM = (17, 0, 0)
 
 class LLVMVersionError(RuntimeError):
     """Dr.Jit found no libLLVM, or one too old for its LLVM backend."""
+
+
+_LLVM_SEARCH = (
+    "/usr/lib/x86_64-linux-gnu/libLLVM.so.{v}*",
+    "/usr/lib/aarch64-linux-gnu/libLLVM.so.{v}*",
+    "/usr/lib/x86_64-linux-gnu/libLLVM-{v}.so",
+    "/usr/lib/aarch64-linux-gnu/libLLVM-{v}.so",
+    "/usr/lib/llvm-{v}/lib/libLLVM*.so*",
+)
+
+
+def find_system_llvm() -> str | None:
+    """Path of the newest libLLVM >= 17 in the usual system places, or None."""
+    for v in range(22, MIN_LLVM[0] - 1, -1):
+        for pattern in _LLVM_SEARCH:
+            hits = sorted(glob.glob(pattern.format(v=v)))
+            if hits:
+                return hits[0]
+    return None
+
+
+def prefer_system_llvm() -> None:
+    """Point Dr.Jit at a usable libLLVM (sets ``DRJIT_LIBLLVM_PATH`` unless the user did).
+
+    Must run before Dr.Jit initializes its LLVM backend; ``import pica_mi`` calls it.
+    """
+    if os.environ.get("DRJIT_LIBLLVM_PATH"):
+        return
+    path = find_system_llvm()
+    if path:
+        os.environ["DRJIT_LIBLLVM_PATH"] = path
 
 
 def llvm_install_hint() -> str:
@@ -33,14 +66,16 @@ def check_llvm() -> tuple[int, int, int]:
     import drjit as dr
 
     version = tuple(int(v) for v in dr.detail.llvm_version())
+    where = os.environ.get("DRJIT_LIBLLVM_PATH")
     if version == (0, 0, 0) or version[0] < 0:
-        raise LLVMVersionError(
-            "Dr.Jit's LLVM backend found no libLLVM shared library. " + llvm_install_hint()
-        )
+        found = f"could not use the libLLVM at DRJIT_LIBLLVM_PATH={where}" if where \
+            else "found no usable libLLVM shared library"
+        raise LLVMVersionError(f"Dr.Jit's LLVM backend {found}. " + llvm_install_hint())
     if version < MIN_LLVM:
         found = ".".join(map(str, version))
+        where = f" (from DRJIT_LIBLLVM_PATH={where})" if where else ""
         raise LLVMVersionError(
-            f"Dr.Jit loaded libLLVM {found}, which aborts the process inside LLVM when kernels "
+            f"Dr.Jit loaded libLLVM {found}{where}, which aborts the process inside LLVM when kernels "
             f"compile (\"Cannot select ... fminimum\"); pica-mi needs libLLVM >= {MIN_LLVM[0]}. "
             + llvm_install_hint()
         )

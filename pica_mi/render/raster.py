@@ -153,3 +153,34 @@ class RasterRenderer:
             return mi.render(self.scene, self.params, sensor=camera_index, seed=seed)
 
         return _render(vertices)
+
+
+def render_mask_projective(positions, faces, camera, spp: int = 64, seed: int = 0,
+                           vertex_positions=None):
+    """Coverage (H, W, 1) of a mesh with silhouette gradients (Mitsuba's projective sampling).
+
+    The mesh is rendered as a unit-radiance emitter with ``direct_projective``, whose
+    estimator includes the boundary term that moves the silhouette; use it where the mask
+    must pull geometry (the raster integrator's coverage has zero gradient). If
+    ``vertex_positions`` (a flat Dr.Jit array, possibly with grad) is given it replaces the
+    mesh's vertices before rendering. Returns the tensor and the scene parameters.
+    """
+    import mitsuba as mi
+
+    from pica_mi.render.mesh import mitsuba_mesh
+
+    mesh = mitsuba_mesh("mesh", positions, faces, None,
+                        bsdf={"type": "diffuse", "reflectance": {"type": "rgb", "value": 0.0}},
+                        emitter={"type": "area", "radiance": {"type": "rgb", "value": 1.0}})
+    scene = mi.load_dict({
+        "type": "scene",
+        "integrator": {"type": "direct_projective", "sppc": spp, "sppp": spp, "sppi": 0},
+        "mesh": mesh,
+        "sensor": sensor_dict(camera, spp=spp, pixel_format="rgb", sample_border=True),
+    })
+    params = mi.traverse(scene)
+    if vertex_positions is not None:
+        params["mesh.vertex_positions"] = vertex_positions
+        params.update()
+    img = mi.render(scene, params, seed=seed, spp=spp)
+    return img[:, :, 0:1], params

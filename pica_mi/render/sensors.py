@@ -11,7 +11,8 @@ from __future__ import annotations
 from pica_mi.capture.conventions import mitsuba_perspective_params, opencv_c2w
 
 
-def film_dict(width: int, height: int, pixel_format: str = "rgba", rfilter: str = "box") -> dict:
+def film_dict(width: int, height: int, pixel_format: str = "rgba", rfilter: str = "box",
+              sample_border: bool = False) -> dict:
     return {
         "type": "hdrfilm",
         "width": int(width),
@@ -19,13 +20,13 @@ def film_dict(width: int, height: int, pixel_format: str = "rgba", rfilter: str 
         "pixel_format": pixel_format,
         "component_format": "float32",
         "rfilter": {"type": rfilter},
-        "sample_border": False,
+        "sample_border": bool(sample_border),
     }
 
 
 def sensor_dict(camera, spp: int = 1, pixel_format: str = "rgba", rfilter: str = "box",
                 sampler: str = "independent", near_clip: float = 1.0, far_clip: float = 1e5,
-                force_opencv: bool = False) -> dict:
+                force_opencv: bool = False, sample_border: bool = False) -> dict:
     """A ``mi.load_dict`` description of a sensor that sees exactly what ``camera`` sees.
 
     ``near_clip``/``far_clip`` (perspective sensor only) are in scene units.
@@ -33,7 +34,7 @@ def sensor_dict(camera, spp: int = 1, pixel_format: str = "rgba", rfilter: str =
     import mitsuba as mi
 
     common = {
-        "film": film_dict(camera.width, camera.height, pixel_format, rfilter),
+        "film": film_dict(camera.width, camera.height, pixel_format, rfilter, sample_border),
         "sampler": {"type": sampler, "sample_count": int(spp)},
     }
     exact = not (camera.has_distortion or camera.skew != 0.0

@@ -1,0 +1,574 @@
+"""The Multiface capture layout: reader (:class:`MultifaceCapture`) and writer
+(:class:`MultifaceWriter`).
+
+Layout under the capture root (frames are 6-digit zero-padded, e.g. ``000102``)::
+
+    KRT                                           cameras (format below)
+    images/<segment>/<cam>/<frame>.png            8/16-bit sRGB photos
+    masks/<segment>/<cam>/<frame>.png             optional foreground masks
+    backgrounds/<cam>.png                         optional background plates
+    tracked_mesh/<segment>/<frame>.obj            HEAD-LOCAL vertices, shared topology
+    tracked_mesh/<segment>/<frame>_transform.txt  head pose [R | t], 3x4, x_world = R x_head + t
+    unwrapped_uv_1024/<segment>/average/<frame>.png  view-averaged UV texture
+    manifest.json                                 optional metadata
+
+``KRT`` holds, per camera, a block of: a line with the camera id; 3 lines of K; 1 line of
+the 5 distortion coefficients ``k1 k2 p1 p2 k3``; 3 lines of the world-to-camera ``[R | t]``
+(3x4, mm); an empty line. KRT has no image size: it comes from ``manifest.json``'s
+``image_sizes`` (``{cam: [W, H]}``, written by :meth:`MultifaceWriter.write_cameras`), else
+from the header of the camera's first image, else its background, else it is estimated as
+``2 * (cx + 0.5)`` x ``2 * (cy + 0.5)`` (reported by :meth:`Capture.validate`).
+
+Segments and frames are discovered from ``images/`` (from ``tracked_mesh/`` where there are
+no images). Camera folders not in KRT are an error.
+
+Multiface stores unwrapped textures upside down relative to UV ``v`` (its loader flips
+rows); :meth:`Capture.texture` returns them as stored.
+"""
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+from typing import Iterable, Mapping
+
+import numpy as np
+
+from pica_mi.capture.camera import Camera, check_rotation
+from pica_mi.capture.capture import Capture, frame_id, read_manifest, sort_frame_ids
+from pica_mi.capture.errors import CaptureError
+from pica_mi.capture.images import (atomic_write_text, image_size, write_image, write_mask)
+
+KRT_NAME = "KRT"
+MANIFEST_NAME = "manifest.json"
+_KRT_ROWS = (("K row 1", 3), ("K row 2", 3), ("K row 3", 3), ("distortion", 5),
+             ("[R|t] row 1", 4), ("[R|t] row 2", 4), ("[R|t] row 3", 4))
+
+
+# ---------------------------------------------------------------------------- KRT
+def _read_text(path: Path) -> str:
+    try:
+        return path.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise CaptureError(path, "file not found") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise CaptureError(path, f"cannot read ({exc})") from None
+
+
+def parse_krt(path: str | os.PathLike) -> list[dict]:
+    """Parse a KRT file into a list of ``{id, K (3, 3), dist (5,), R (3, 3), t (3,), line}``
+    in file order (``line``: 1-based line of the id). Raises CaptureError naming the file and
+    line for a truncated block, non-numeric values, a wrong number of values, a duplicate id
+    or a rotation that is not orthonormal."""
+    path = Path(path)
+    lines = _read_text(path).splitlines()
+    n = len(lines)
+    entries: list[dict] = []
+    seen: dict[str, int] = {}
+    i = 0
+    while True:
+        while i < n and not lines[i].strip():
+            i += 1
+        if i >= n:
+            break
+        toks = lines[i].split()
+        if len(toks) != 1:
+            raise CaptureError(f"{path}:{i + 1}", f"expected a camera id line, got "
+                                                  f"{lines[i].strip()[:60]!r}")
+        cid = toks[0]
+        if cid in seen:
+            raise CaptureError(f"{path}:{i + 1}", f"duplicate camera id {cid!r} (first at line "
+                                                  f"{seen[cid]})")
+        seen[cid] = i + 1
+        rows = []
+        for k, (label, count) in enumerate(_KRT_ROWS):
+            j = i + 1 + k
+            if j >= n or not lines[j].strip():
+                at = "end of file" if j >= n else "empty line"
+                raise CaptureError(f"{path}:{j + 1}", f"camera {cid!r}: truncated block ({at}), "
+                                                      f"expected {label} ({count} numbers)")
+            vals = []
+            for tok in lines[j].split():
+                try:
+                    vals.append(float(tok))
+                except ValueError:
+                    raise CaptureError(f"{path}:{j + 1}", f"camera {cid!r}: non-numeric value "
+                                                          f"{tok[:30]!r} in {label}") from None
+            if len(vals) != count:
+                raise CaptureError(f"{path}:{j + 1}", f"camera {cid!r}: {label} needs {count} "
+                                                      f"numbers, got {len(vals)}")
+            if not all(np.isfinite(vals)):
+                raise CaptureError(f"{path}:{j + 1}", f"camera {cid!r}: non-finite value in "
+                                                      f"{label}")
+            rows.append(vals)
+        K = np.array(rows[0:3], dtype=np.float64)
+        rt = np.array(rows[4:7], dtype=np.float64)
+        R = check_rotation(rt[:, :3], f"{path}:{i + 6} (camera {cid!r})")
+        entries.append({"id": cid, "K": K, "dist": np.array(rows[3], dtype=np.float64), "R": R,
+                        "t": rt[:, 3].copy(), "line": i + 1})
+        i += 1 + len(_KRT_ROWS)
+    return entries
+
+
+def _estimated_size(K: np.ndarray) -> tuple[int, int]:
+    return (max(1, int(round(2 * (K[0, 2] + 0.5)))), max(1, int(round(2 * (K[1, 2] + 0.5)))))
+
+
+def read_krt(path: str | os.PathLike,
+             image_sizes: Mapping[str, tuple[int, int]] | None = None) -> dict[str, Camera]:
+    """Cameras of a KRT file, in file order. Sizes come from ``image_sizes`` ({cam: (W, H)})
+    or are estimated from the principal point."""
+    path = Path(path)
+    cams: dict[str, Camera] = {}
+    for e in parse_krt(path):
+        size = (image_sizes or {}).get(e["id"]) or _estimated_size(e["K"])
+        try:
+            cams[e["id"]] = Camera(e["id"], e["K"], e["R"], e["t"], int(size[0]), int(size[1]),
+                                   e["dist"])
+        except CaptureError as exc:
+            raise CaptureError(f"{path}:{e['line']}", str(exc)) from None
+    return cams
+
+
+def _fmt(values: Iterable[float]) -> str:
+    return " ".join(repr(float(v)) for v in values)
+
+
+def format_krt(cameras: Iterable[Camera]) -> str:
+    """KRT text for ``cameras`` (shortest round-trip float formatting)."""
+    out = []
+    for c in cameras:
+        out.append(c.id)
+        out.extend(_fmt(row) for row in c.K)
+        out.append(_fmt(c.dist))
+        out.extend(_fmt(row) for row in np.hstack([c.R, c.t[:, None]]))
+        out.append("")
+    return "\n".join(out) + "\n"
+
+
+def write_krt(path: str | os.PathLike, cameras: Iterable[Camera]) -> Path:
+    """Write a KRT file atomically; returns the path."""
+    return atomic_write_text(path, format_krt(cameras))
+
+
+# ---------------------------------------------------------------------------- OBJ
+def read_obj(path: str | os.PathLike, vertices_only: bool = False) -> dict:
+    """Read a triangle OBJ: ``{vertices (V, 3) float32, faces (F, 3) int32, uvs (T, 2)
+    float32, face_uvs (F, 3) int32}`` (0-based; ``uvs`` (0, 2) and ``face_uvs`` (0, 3) without
+    texture coordinates). ``vertices_only`` skips faces and uvs (they are then None).
+    Polygons with more than 3 vertices, bad indices or non-numeric values raise CaptureError
+    naming the file and line."""
+    path = Path(path)
+    text = _read_text(path)
+    v_rows, v_lines, vt_rows, vt_lines, f_rows, f_lines = [], [], [], [], [], []
+    for no, line in enumerate(text.splitlines(), 1):
+        head = line[:3]
+        if head[:2] in ("v ", "v\t"):
+            v_rows.append(line[2:])
+            v_lines.append(no)
+        elif vertices_only:
+            continue
+        elif head in ("vt ", "vt\t"):
+            vt_rows.append(line[3:])
+            vt_lines.append(no)
+        elif head[:2] in ("f ", "f\t"):
+            f_rows.append(line[2:])
+            f_lines.append(no)
+    vertices = _parse_floats(path, v_rows, v_lines, 3, "vertex")
+    result = {"vertices": vertices.astype(np.float32), "faces": None, "uvs": None,
+              "face_uvs": None}
+    if vertices_only:
+        return result
+    uvs = _parse_floats(path, vt_rows, vt_lines, 2, "texture coordinate").astype(np.float32)
+    faces, face_uvs = _parse_faces(path, f_rows, f_lines, len(vertices), len(uvs))
+    result.update(faces=faces, uvs=uvs, face_uvs=face_uvs)
+    return result
+
+
+def _parse_floats(path: Path, rows: list[str], lines: list[int], dim: int, what: str
+                  ) -> np.ndarray:
+    if not rows:
+        return np.zeros((0, dim), dtype=np.float64)
+    try:
+        flat = np.array(" ".join(rows).split(), dtype=np.float64)
+        if flat.size == dim * len(rows):
+            return flat.reshape(-1, dim)
+    except ValueError:
+        pass
+    out = np.empty((len(rows), dim), dtype=np.float64)
+    for k, (row, no) in enumerate(zip(rows, lines)):
+        toks = row.split()
+        if len(toks) < dim:
+            raise CaptureError(f"{path}:{no}", f"{what} needs {dim} numbers, got {len(toks)}")
+        try:
+            out[k] = [float(t) for t in toks[:dim]]
+        except ValueError:
+            raise CaptureError(f"{path}:{no}", f"non-numeric {what} {row.strip()[:60]!r}"
+                               ) from None
+    return out
+
+
+def _parse_faces(path: Path, rows: list[str], lines: list[int], nv: int, nt: int
+                 ) -> tuple[np.ndarray, np.ndarray]:
+    if not rows:
+        return np.zeros((0, 3), np.int32), np.zeros((0, 3), np.int32)
+    tokens = " ".join(rows).split()
+    if len(tokens) != 3 * len(rows):
+        for row, no in zip(rows, lines):
+            k = len(row.split())
+            if k != 3:
+                kind = "a polygon" if k > 3 else "a degenerate face"
+                raise CaptureError(f"{path}:{no}", f"face with {k} vertices is {kind}; only "
+                                                   f"triangles are supported")
+    first = tokens[0]
+    has_vt = "/" in first and first.split("/")[1] != ""
+    per = 1 + first.count("/")
+    joined = " ".join(tokens)
+    ints = None
+    if (joined.count("/") == first.count("/") * len(tokens)
+            and joined.count("//") == (len(tokens) if "//" in first else 0)):
+        try:
+            ints = np.array(joined.replace("//", "/0/").replace("/", " ").split(),
+                            dtype=np.int64)
+        except ValueError:
+            pass
+    if ints is None or ints.size != per * len(tokens):
+        ints, has_vt, per = _parse_face_tokens(path, rows, lines)
+    ints = ints.reshape(len(rows), 3, per)
+
+    def resolve(idx: np.ndarray, count: int, what: str) -> np.ndarray:
+        out = np.where(idx < 0, idx + count, idx - 1)
+        bad = (idx == 0) | (out < 0) | (out >= count)
+        if np.any(bad):
+            f = int(np.argwhere(bad)[0][0])
+            value = int(idx[bad][0])
+            raise CaptureError(f"{path}:{lines[f]}", f"{what} index {value} out of range "
+                                                     f"(file has {count} {what}s)")
+        return out.astype(np.int32)
+
+    faces = resolve(ints[:, :, 0], nv, "vertex")
+    if has_vt:
+        face_uvs = resolve(ints[:, :, 1], nt, "texture coordinate")
+    else:
+        face_uvs = np.zeros((0, 3), np.int32)
+    return faces, face_uvs
+
+
+def _parse_face_tokens(path: Path, rows: list[str], lines: list[int]
+                       ) -> tuple[np.ndarray, bool, int]:
+    """Slow path for faces that mix ``v``, ``v/vt``, ``v//vn`` and ``v/vt/vn`` corners."""
+    out = np.zeros((len(rows), 3, 2), dtype=np.int64)
+    with_vt = set()
+    for k, (row, no) in enumerate(zip(rows, lines)):
+        for c, tok in enumerate(row.split()):
+            parts = tok.split("/")
+            try:
+                out[k, c, 0] = int(parts[0])
+                if len(parts) > 1 and parts[1]:
+                    out[k, c, 1] = int(parts[1])
+                    with_vt.add(True)
+                else:
+                    with_vt.add(False)
+            except ValueError:
+                raise CaptureError(f"{path}:{no}", f"non-integer face index {tok[:30]!r}"
+                                   ) from None
+    if len(with_vt) > 1:
+        raise CaptureError(path, "some face corners have texture coordinates and some do not")
+    return out, with_vt == {True}, 2
+
+
+def format_obj(vertices: np.ndarray, faces: np.ndarray, uvs: np.ndarray | None = None,
+               face_uvs: np.ndarray | None = None, where: str = "OBJ") -> str:
+    """OBJ text for a triangle mesh: vertices (V, 3), faces (F, 3) 0-based, optional uvs
+    (T, 2) and face_uvs (F, 3) 0-based."""
+    v = np.asarray(vertices)
+    f = np.asarray(faces)
+    if v.ndim != 2 or v.shape[1] != 3 or not np.all(np.isfinite(v)):
+        raise CaptureError(where, f"vertices must be finite (V, 3), got shape {v.shape}")
+    if f.ndim != 2 or f.shape[1] != 3 or (f.size and (f.min() < 0 or f.max() >= len(v))):
+        raise CaptureError(where, f"faces must be (F, 3) indices in [0, {len(v)})")
+    fmt_f = "%.9g" if v.dtype == np.float32 else "%.17g"
+    parts = ["# pica-mi tracked mesh\n",
+             (f"v {fmt_f} {fmt_f} {fmt_f}\n" * len(v)) % tuple(v.ravel().tolist())]
+    f1 = f.astype(np.int64) + 1
+    if uvs is not None and face_uvs is not None and len(uvs):
+        t = np.asarray(uvs)
+        ft = np.asarray(face_uvs)
+        if t.ndim != 2 or t.shape[1] != 2 or not np.all(np.isfinite(t)):
+            raise CaptureError(where, f"uvs must be finite (T, 2), got shape {t.shape}")
+        if ft.shape != f.shape or ft.min() < 0 or ft.max() >= len(t):
+            raise CaptureError(where, f"face_uvs must be (F, 3) indices in [0, {len(t)})")
+        fmt_t = "%.9g" if t.dtype == np.float32 else "%.17g"
+        parts.append((f"vt {fmt_t} {fmt_t}\n" * len(t)) % tuple(t.ravel().tolist()))
+        inter = np.stack([f1, ft.astype(np.int64) + 1], axis=2).ravel().tolist()
+        parts.append(("f %d/%d %d/%d %d/%d\n" * len(f)) % tuple(inter))
+    else:
+        parts.append(("f %d %d %d\n" * len(f)) % tuple(f1.ravel().tolist()))
+    return "".join(parts)
+
+
+def write_obj(path: str | os.PathLike, vertices, faces, uvs=None, face_uvs=None) -> Path:
+    """Write a triangle OBJ atomically (see :func:`format_obj`); returns the path."""
+    return atomic_write_text(path, format_obj(vertices, faces, uvs, face_uvs, where=str(path)))
+
+
+# ---------------------------------------------------------------------------- head pose
+def read_head_pose(path: str | os.PathLike) -> np.ndarray:
+    """(3, 4) float64 ``[R | t]`` from a whitespace-separated 3x4 (or 4x4) text file."""
+    path = Path(path)
+    try:
+        vals = np.array(_read_text(path).split(), dtype=np.float64)
+    except ValueError:
+        raise CaptureError(path, "head pose has non-numeric values") from None
+    if vals.size == 16:
+        m = vals.reshape(4, 4)
+        if not np.allclose(m[3], [0, 0, 0, 1]):
+            raise CaptureError(path, f"4x4 head pose last row must be 0 0 0 1, got {m[3]}")
+        m = m[:3]
+    elif vals.size == 12:
+        m = vals.reshape(3, 4)
+    else:
+        raise CaptureError(path, f"head pose needs 12 numbers (3x4), got {vals.size}")
+    if not np.all(np.isfinite(m)):
+        raise CaptureError(path, "head pose has non-finite values")
+    check_rotation(m[:, :3], str(path))
+    return m
+
+
+# ---------------------------------------------------------------------------- reader
+class MultifaceCapture(Capture):
+    """A capture in the Multiface layout (see the module docstring)."""
+
+    format = "multiface"
+
+    def __init__(self, root: str | os.PathLike, cache_size: int = 8):
+        root = Path(root)
+        krt = root / KRT_NAME
+        entries = parse_krt(krt)
+        if not entries:
+            raise CaptureError(krt, "no cameras")
+        manifest = read_manifest(root / MANIFEST_NAME)
+        known = {e["id"] for e in entries}
+        self._image_index: dict[tuple[str, str], set[str]] = {}
+        segments = self._discover_images(root, known)
+        if not segments:
+            segments = self._discover_meshes(root)
+        if not any(segments.values()):
+            raise CaptureError(root, "capture has no frames (images/ and tracked_mesh/ are "
+                                     "empty or missing)")
+        self.size_source: dict[str, str] = {}
+        sizes = manifest.get("image_sizes", {}) if isinstance(manifest, dict) else {}
+        cameras: dict[str, Camera] = {}
+        for e in entries:
+            cid = e["id"]
+            size, source = self._find_size(root, cid, segments, sizes)
+            if size is None:
+                size, source = _estimated_size(e["K"]), "estimated"
+            self.size_source[cid] = source
+            try:
+                cameras[cid] = Camera(cid, e["K"], e["R"], e["t"], int(size[0]), int(size[1]),
+                                      e["dist"])
+            except CaptureError as exc:
+                raise CaptureError(f"{krt}:{e['line']}", str(exc)) from None
+        super().__init__(root, cameras, segments, manifest=manifest, cache_size=cache_size)
+
+    def _discover_images(self, root: Path, known: set[str]) -> dict[str, list[str]]:
+        images = root / "images"
+        segments: dict[str, list[str]] = {}
+        if not images.is_dir():
+            return segments
+        for seg_dir in sorted(p for p in images.iterdir() if p.is_dir()
+                              and not p.name.startswith(".")):
+            frames: set[str] = set()
+            for cam_dir in sorted(p for p in seg_dir.iterdir() if p.is_dir()
+                                  and not p.name.startswith(".")):
+                if cam_dir.name not in known:
+                    raise CaptureError(cam_dir, f"camera folder {cam_dir.name!r} is not in KRT")
+                stems = {e.name[:-4] for e in os.scandir(cam_dir)
+                         if e.name.endswith(".png") and not e.name.startswith(".")}
+                self._image_index[(seg_dir.name, cam_dir.name)] = stems
+                frames |= stems
+            if frames:
+                segments[seg_dir.name] = sort_frame_ids(frames)
+        return segments
+
+    @staticmethod
+    def _discover_meshes(root: Path) -> dict[str, list[str]]:
+        meshes = root / "tracked_mesh"
+        segments: dict[str, list[str]] = {}
+        if not meshes.is_dir():
+            return segments
+        for seg_dir in sorted(p for p in meshes.iterdir() if p.is_dir()
+                              and not p.name.startswith(".")):
+            stems = {e.name[:-4] for e in os.scandir(seg_dir)
+                     if e.name.endswith(".obj") and not e.name.startswith(".")}
+            if stems:
+                segments[seg_dir.name] = sort_frame_ids(stems)
+        return segments
+
+    def _find_size(self, root: Path, cid: str, segments: dict[str, list[str]], sizes
+                   ) -> tuple[tuple[int, int] | None, str]:
+        if isinstance(sizes, dict) and cid in sizes:
+            s = sizes[cid]
+            try:
+                w, h = int(s[0]), int(s[1])
+            except (TypeError, ValueError, IndexError):
+                raise CaptureError(root / MANIFEST_NAME,
+                                   f"image_sizes[{cid!r}] must be [W, H], got {s!r}") from None
+            return (w, h), "manifest"
+        candidates = []
+        for seg, frames in segments.items():
+            have = self._image_index.get((seg, cid))
+            if have:
+                first = next(f for f in frames if f in have)
+                candidates.append((root / "images" / seg / cid / f"{first}.png", "image"))
+        candidates.append((root / "backgrounds" / f"{cid}.png", "background"))
+        for path, source in candidates:
+            if path.is_file():
+                try:
+                    return image_size(path), source
+                except CaptureError:  # a broken header: try the next file, report it on read
+                    continue
+        return None, "estimated"
+
+    def image_path(self, segment, frame, cam):
+        return self.root / "images" / segment / cam / f"{frame_id(frame)}.png"
+
+    def mask_path(self, segment, frame, cam):
+        return self.root / "masks" / segment / cam / f"{frame_id(frame)}.png"
+
+    def background_path(self, cam):
+        return self.root / "backgrounds" / f"{cam}.png"
+
+    def mesh_path(self, segment, frame):
+        return self.root / "tracked_mesh" / segment / f"{frame_id(frame)}.obj"
+
+    def head_pose_path(self, segment, frame):
+        return self.root / "tracked_mesh" / segment / f"{frame_id(frame)}_transform.txt"
+
+    def texture_path(self, segment, frame):
+        return self.root / "unwrapped_uv_1024" / segment / "average" / f"{frame_id(frame)}.png"
+
+    def _parse_mesh_vertices(self, path):
+        return read_obj(path, vertices_only=True)["vertices"]
+
+    def _parse_mesh_topology(self, path):
+        obj = read_obj(path)
+        return obj["faces"], obj["uvs"], obj["face_uvs"], len(obj["vertices"])
+
+    def _parse_head_pose(self, path):
+        return read_head_pose(path)
+
+    def _extra_problems(self) -> list[str]:
+        return [f"camera {c!r}: image size unknown (no manifest entry, image or background); "
+                f"estimated {self.cameras[c].width}x{self.cameras[c].height} from the principal "
+                f"point" for c, s in self.size_source.items() if s == "estimated"]
+
+
+# ---------------------------------------------------------------------------- writer
+def _name(value: str, what: str) -> str:
+    if (not isinstance(value, str) or not value or value in (".", "..")
+            or any(ch in value for ch in "/\\\0")):
+        raise CaptureError(f"{what} {value!r}", f"{what} must be a plain, non-empty name")
+    return value
+
+
+class MultifaceWriter:
+    """Write a capture in the Multiface layout under ``root``; every file is written
+    atomically. After :meth:`write_cameras`, images, masks and backgrounds are checked against
+    the camera ids and sizes. Each ``write_*`` returns the path written."""
+
+    def __init__(self, root: str | os.PathLike):
+        self.root = Path(root)
+        self.root.mkdir(parents=True, exist_ok=True)
+        self.cameras: dict[str, Camera] | None = None
+
+    def _check_view(self, cam: str, arr, what: str, path: Path) -> None:
+        if self.cameras is None:
+            return
+        if cam not in self.cameras:
+            raise CaptureError(path, f"camera {cam!r} is not among the written cameras")
+        h, w = np.shape(arr)[:2]
+        c = self.cameras[cam]
+        if (w, h) != c.size:
+            raise CaptureError(path, f"{what} is {w}x{h}, camera {cam!r} is "
+                                     f"{c.width}x{c.height} (WxH)")
+
+    def _manifest(self) -> dict:
+        return read_manifest(self.root / MANIFEST_NAME)
+
+    def write_cameras(self, cameras: Mapping[str, Camera] | Iterable[Camera]) -> Path:
+        """Write ``KRT`` and record the image sizes in ``manifest.json``."""
+        cams = list(cameras.values()) if isinstance(cameras, Mapping) else list(cameras)
+        ids = [c.id for c in cams]
+        if len(set(ids)) != len(ids):
+            raise CaptureError(self.root / KRT_NAME, "duplicate camera ids")
+        for c in cams:
+            _name(c.id, "camera id")
+        path = write_krt(self.root / KRT_NAME, cams)
+        manifest = self._manifest()
+        manifest["image_sizes"] = {c.id: [c.width, c.height] for c in cams}
+        atomic_write_text(self.root / MANIFEST_NAME, json.dumps(manifest, indent=2) + "\n")
+        self.cameras = {c.id: c for c in cams}
+        return path
+
+    def write_image(self, segment: str, frame: str | int, cam: str, linear_rgb: np.ndarray,
+                    bit_depth: int = 8) -> Path:
+        path = (self.root / "images" / _name(segment, "segment") / _name(cam, "camera")
+                / f"{_name(frame_id(frame), 'frame')}.png")
+        self._check_view(cam, linear_rgb, "image", path)
+        return write_image(path, linear_rgb, bit_depth=bit_depth)
+
+    def write_mask(self, segment: str, frame: str | int, cam: str, mask: np.ndarray,
+                   bit_depth: int = 8) -> Path:
+        path = (self.root / "masks" / _name(segment, "segment") / _name(cam, "camera")
+                / f"{_name(frame_id(frame), 'frame')}.png")
+        self._check_view(cam, mask, "mask", path)
+        return write_mask(path, mask, bit_depth=bit_depth)
+
+    def write_background(self, cam: str, linear_rgb: np.ndarray, bit_depth: int = 8) -> Path:
+        path = self.root / "backgrounds" / f"{_name(cam, 'camera')}.png"
+        self._check_view(cam, linear_rgb, "background", path)
+        return write_image(path, linear_rgb, bit_depth=bit_depth)
+
+    def write_tracked_mesh(self, segment: str, frame: str | int, vertices: np.ndarray,
+                           faces: np.ndarray, uvs: np.ndarray | None = None,
+                           face_uvs: np.ndarray | None = None) -> Path:
+        """Vertices (V, 3) in HEAD-LOCAL coordinates, faces (F, 3), uvs (T, 2), face_uvs (F, 3),
+        all 0-based."""
+        path = (self.root / "tracked_mesh" / _name(segment, "segment")
+                / f"{_name(frame_id(frame), 'frame')}.obj")
+        return write_obj(path, vertices, faces, uvs, face_uvs)
+
+    def write_head_pose(self, segment: str, frame: str | int, pose_3x4: np.ndarray) -> Path:
+        """Head pose (3, 4) (or (4, 4)) ``[R | t]``, ``x_world = R @ x_head + t``."""
+        path = (self.root / "tracked_mesh" / _name(segment, "segment")
+                / f"{_name(frame_id(frame), 'frame')}_transform.txt")
+        m = np.asarray(pose_3x4, dtype=np.float64)
+        if m.shape not in ((3, 4), (4, 4)):
+            raise CaptureError(path, f"head pose must be 3x4, got shape {m.shape}")
+        m = m[:3]
+        check_rotation(m[:, :3], str(path))
+        return atomic_write_text(path, "\n".join(_fmt(row) for row in m) + "\n")
+
+    def write_texture(self, segment: str, frame: str | int, linear_rgb: np.ndarray,
+                      bit_depth: int = 8) -> Path:
+        path = (self.root / "unwrapped_uv_1024" / _name(segment, "segment") / "average"
+                / f"{_name(frame_id(frame), 'frame')}.png")
+        return write_image(path, linear_rgb, bit_depth=bit_depth)
+
+    def write_manifest(self, manifest: dict) -> Path:
+        """Write ``manifest.json``; the ``image_sizes`` entry of :meth:`write_cameras` is kept
+        unless ``manifest`` has its own."""
+        if not isinstance(manifest, dict):
+            raise CaptureError(self.root / MANIFEST_NAME, "manifest must be a dict")
+        out = dict(manifest)
+        old = self._manifest()
+        if "image_sizes" not in out and "image_sizes" in old:
+            out["image_sizes"] = old["image_sizes"]
+        try:
+            text = json.dumps(out, indent=2) + "\n"
+        except (TypeError, ValueError) as exc:
+            raise CaptureError(self.root / MANIFEST_NAME, f"not JSON-serialisable ({exc})"
+                               ) from None
+        return atomic_write_text(self.root / MANIFEST_NAME, text)

@@ -1,0 +1,52 @@
+"""``pica-mi``: the command line.
+
+Every command exits 0 on success and 2 with a one-line ``pica-mi: error: ...`` on bad input
+(missing or malformed files, unknown camera ids, bad options), without a traceback.
+"""
+from __future__ import annotations
+
+import argparse
+import sys
+
+from pica_mi.cli import assets_cmd, info_cmd, render_cmd, synth_cmd
+
+COMMANDS = {
+    "synth": synth_cmd,
+    "info": info_cmd,
+    "render": render_cmd,
+    "assets": assets_cmd,
+}
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="pica-mi",
+        description="Fit, render and evaluate neural face avatars on Mitsuba 3 and Dr.Jit.")
+    parser.add_argument("--variant", default=None,
+                        help="Mitsuba variant (default: $PICA_MI_VARIANT, else cuda_ad_rgb "
+                             "when a GPU is present, else llvm_ad_rgb)")
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    for name, module in COMMANDS.items():
+        module.add_parser(sub)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    from pica_mi.capture.errors import CaptureError
+    from pica_mi.variant import LLVMVersionError
+
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return int(args.run(args) or 0)
+    except (CaptureError, LLVMVersionError, ValueError, FileNotFoundError, KeyError) as exc:
+        msg = str(exc) if not isinstance(exc, KeyError) else str(exc.args[0])
+        print(f"pica-mi: error: {msg}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("pica-mi: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

@@ -1,0 +1,49 @@
+"""``pica-mi synth``: render a synthetic multi-view (or monocular) face capture."""
+from __future__ import annotations
+
+import time
+
+
+def add_parser(sub) -> None:
+    p = sub.add_parser("synth", help="render a synthetic capture (Multiface layout)",
+                       description=__doc__)
+    p.add_argument("--out", required=True, help="output folder (created)")
+    p.add_argument("--preset", default="pica", choices=["pica", "pva", "monocular"],
+                   help="pica: one person, 8 expression segments; pva: several people; "
+                        "monocular: one camera, a talking-head sequence (default: pica)")
+    p.add_argument("--head", default=None,
+                   help="'procedural' (built in, default) or a path to an ICT-FaceKit npz/folder")
+    p.add_argument("--cameras", type=int, default=None, dest="n_cameras",
+                   help="number of cameras (default 40)")
+    p.add_argument("--size", type=int, default=None, help="image width and height (default 128)")
+    p.add_argument("--spp", type=int, default=None, help="path-tracer samples per pixel (16)")
+    p.add_argument("--identities", type=int, default=None, dest="n_identities",
+                   help="number of people (pva preset: 8)")
+    p.add_argument("--frames", type=int, default=None, dest="frames_per_segment",
+                   help="frames per expression segment")
+    p.add_argument("--seed", type=int, default=None)
+    p.add_argument("--overwrite", action="store_true", help="allow a non-empty output folder")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(run=run)
+
+
+def run(args) -> int:
+    from pathlib import Path
+
+    import pica_mi
+    from pica_mi.synth.capture_stage import synthesize
+    from pica_mi.synth.presets import preset
+
+    out = Path(args.out)
+    if out.exists() and any(out.iterdir()) and not args.overwrite:
+        raise ValueError(f"{out}: output folder is not empty (use --overwrite)")
+    cfg = preset(args.preset, head=args.head, n_cameras=args.n_cameras, width=args.size,
+                 height=args.size, spp=args.spp, n_identities=args.n_identities,
+                 frames_per_segment=args.frames_per_segment, seed=args.seed)
+    pica_mi.set_variant(args.variant)
+    t0 = time.time()
+    synthesize(cfg, out, progress=not args.quiet)
+    print(f"wrote {out} ({cfg.preset}: {cfg.n_identities} identit"
+          f"{'y' if cfg.n_identities == 1 else 'ies'}, {cfg.n_cameras} cameras, "
+          f"{cfg.width}x{cfg.height}) in {time.time() - t0:.1f} s")
+    return 0

@@ -1,0 +1,43 @@
+"""Writing rendered views: PNG (sRGB), EXR (linear), animated GIF and MP4."""
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from pica_mi.capture.images import atomic_path, linear_to_srgb, write_image
+
+
+def to_uint8(linear_rgb: np.ndarray) -> np.ndarray:
+    """(H, W, 3) linear -> (H, W, 3) uint8 sRGB."""
+    return np.round(np.clip(linear_to_srgb(np.clip(linear_rgb, 0, 1)), 0, 1) * 255).astype(np.uint8)
+
+
+def write_views(out: Path, names, images, formats) -> list[Path]:
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    written = []
+    for name, img in zip(names, images):
+        for fmt in formats:
+            written.append(write_image(out / f"{name}.{fmt}", img))
+    return written
+
+
+def write_animation(path: Path, images, fps: float = 12.0) -> Path:
+    """Animated GIF or MP4 (by extension) of (H, W, 3) linear frames, written atomically."""
+    import imageio.v3 as iio
+
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    frames = np.stack([to_uint8(im) for im in images])
+    with atomic_path(path) as tmp:
+        if path.suffix == ".gif":
+            iio.imwrite(tmp, frames, extension=".gif", duration=1000.0 / fps, loop=0)
+        elif path.suffix == ".mp4":
+            h, w = frames.shape[1:3]
+            pad = ((0, 0), (0, (-h) % 16), (0, (-w) % 16), (0, 0))
+            iio.imwrite(tmp, np.pad(frames, pad, mode="edge"), extension=".mp4",
+                        plugin="FFMPEG", fps=fps, codec="libx264")
+        else:
+            raise ValueError(f"{path}: animations are .gif or .mp4")
+    return path

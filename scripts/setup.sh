@@ -1,0 +1,42 @@
+#!/usr/bin/env bash
+# Installs what pica-mi needs on a Debian/Ubuntu machine: the system libLLVM that Dr.Jit's
+# LLVM backend uses, and a virtual environment (.venv) with the pinned packages of
+# requirements-ci.txt (CPU torch) and pica-mi itself in editable mode. Safe to re-run.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+
+PY=${PYTHON:-python3}
+VENV=${PICA_MI_VENV:-.venv}
+
+need_llvm=1
+for f in /usr/lib/*-linux-gnu/libLLVM.so.19* /usr/lib/*-linux-gnu/libLLVM-19.so; do
+  [ -e "$f" ] && need_llvm=0
+done
+if [ "$need_llvm" = 1 ]; then
+  echo "[setup] installing libllvm19 (Dr.Jit's LLVM backend needs LLVM >= 17)"
+  SUDO=""
+  [ "$(id -u)" -ne 0 ] && SUDO="sudo"
+  $SUDO apt-get update -qq
+  DEBIAN_FRONTEND=noninteractive $SUDO apt-get install -y -qq libllvm19
+fi
+
+if ! "$PY" -c 'import venv, ensurepip' 2>/dev/null; then
+  echo "[setup] installing python3-venv"
+  SUDO=""
+  [ "$(id -u)" -ne 0 ] && SUDO="sudo"
+  DEBIAN_FRONTEND=noninteractive $SUDO apt-get install -y -qq python3-venv python3-dev
+fi
+
+if [ ! -x "$VENV/bin/python" ]; then
+  echo "[setup] creating $VENV"
+  "$PY" -m venv "$VENV"
+fi
+stamp="$VENV/.pica-mi-installed"
+if [ ! -f "$stamp" ] || [ requirements-ci.txt -nt "$stamp" ] || [ pyproject.toml -nt "$stamp" ]; then
+  echo "[setup] installing Python packages (requirements-ci.txt)"
+  "$VENV/bin/python" -m pip install -q --upgrade pip
+  "$VENV/bin/python" -m pip install -q -r requirements-ci.txt
+  "$VENV/bin/python" -m pip install -q --no-deps -e .
+  touch "$stamp"
+fi
+"$VENV/bin/python" -c 'import pica_mi; print("[setup] pica-mi", pica_mi.__version__, "variant", pica_mi.set_variant())'
