@@ -100,10 +100,12 @@ class CaptureStage:
         positions = head.vertices[self.render_index]
         mesh = mitsuba_mesh("head", positions, render_faces, render_uvs, bsdf=bsdf)
         scene = {"type": "scene",
-                 "integrator": {"type": "path", "max_depth": 4, "hide_emitters": True},
+                 "integrator": {"type": "path", "max_depth": 3, "hide_emitters": True},
                  "head": mesh, **stage_emitters(seed)}
         for i, cam in enumerate(cameras):
-            scene[f"sensor_{i:03d}"] = sensor_dict(cam, spp=spp, rfilter="box")
+            # stratified samples: 3-4x less noise than independent ones at the same cost
+            scene[f"sensor_{i:03d}"] = sensor_dict(cam, spp=spp, rfilter="box",
+                                                   sampler="multijitter")
         self.scene = mi.load_dict(scene)
         self.params = mi.traverse(self.scene)
 
@@ -151,11 +153,9 @@ def synthesize(cfg: SynthConfig, out: str | Path, progress: bool = True) -> Path
 
 
 def _write_json(path: Path, data: dict) -> None:
-    import os
+    from pica_mi.capture.images import atomic_write_text
 
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(json.dumps(data, indent=1))
-    os.replace(tmp, path)
+    atomic_write_text(path, json.dumps(data, indent=1))
 
 
 def _synthesize_identity(cfg: SynthConfig, head, coarse, index: int, out: Path, progress: bool):

@@ -28,7 +28,7 @@ class SynthConfig:
     n_cameras: int = 40
     width: int = 128
     height: int = 128
-    spp: int = 16
+    spp: int = 64
     n_identities: int = 1
     segments: dict = field(default_factory=lambda: dict(PICA_SEGMENTS))
     frames_per_segment: int = 3

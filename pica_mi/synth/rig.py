@@ -9,32 +9,20 @@ import numpy as np
 from pica_mi.capture.camera import Camera
 
 
-def look_at_rotation(eye: np.ndarray, target: np.ndarray, up=(0.0, 1.0, 0.0),
-                     roll: float = 0.0) -> np.ndarray:
-    """OpenCV world-to-camera rotation (rows: camera x right, y down, z forward)."""
-    z = np.asarray(target, float) - np.asarray(eye, float)
-    z /= np.linalg.norm(z)
-    x = np.cross(z, -np.asarray(up, float))
-    if np.linalg.norm(x) < 1e-9:
-        x = np.cross(z, np.array([0.0, 0.0, 1.0]))
-    x /= np.linalg.norm(x)
-    y = np.cross(z, x)
-    R = np.stack([x, y, z])
-    if roll:
-        c, s = np.cos(roll), np.sin(roll)
-        R = np.array([[c, -s, 0], [s, c, 0], [0, 0, 1.0]]) @ R
-    return R
-
-
 def make_camera(cam_id: str, eye, target, width: int, height: int, fov_y_deg: float,
                 roll: float = 0.0, principal_offset=(0.0, 0.0), focal_scale: float = 1.0):
-    fy = 0.5 * height / np.tan(np.radians(fov_y_deg) / 2) * focal_scale
-    K = np.array([[fy, 0.0, (width - 1) / 2 + principal_offset[0]],
-                  [0.0, fy, (height - 1) / 2 + principal_offset[1]],
-                  [0.0, 0.0, 1.0]])
-    R = look_at_rotation(np.asarray(eye, float), np.asarray(target, float), roll=roll)
-    t = -R @ np.asarray(eye, float)
-    return Camera(id=cam_id, K=K, R=R, t=t, width=int(width), height=int(height))
+    """A camera at ``eye`` aimed at ``target`` (world +Y up in the image), rolled by ``roll``
+    radians about its optical axis, with the principal point moved by ``principal_offset``
+    pixels and the focal length scaled by ``focal_scale``."""
+    cam = Camera.look_at(cam_id, eye, target, (0.0, 1.0, 0.0), fov_y_deg, width, height)
+    K = cam.K.copy()
+    K[0, 0] *= focal_scale
+    K[1, 1] *= focal_scale
+    K[:2, 2] += np.asarray(principal_offset, float)
+    c, s = np.cos(roll), np.sin(roll)
+    R = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]]) @ cam.R
+    return Camera(id=cam_id, K=K, R=R, t=-R @ np.asarray(eye, float), width=int(width),
+                  height=int(height))
 
 
 def fibonacci_cap(n: int, cap_deg: float) -> np.ndarray:

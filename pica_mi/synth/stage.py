@@ -108,7 +108,7 @@ def stage_emitters(seed: int) -> dict:
 
     return {
         "environment": {"type": "envmap", "bitmap": mi.Bitmap(environment_map(seed)),
-                        "scale": 0.8},
-        "key_light": area(key_dir, [4.0, 3.9, 3.7], 300.0),
-        "fill_light": area(fill_dir, [1.6, 1.7, 1.9], 400.0),
+                        "scale": 1.2},
+        "key_light": area(key_dir, [6.0, 5.85, 5.55], 300.0),
+        "fill_light": area(fill_dir, [2.4, 2.55, 2.85], 400.0),
     }

@@ -1,0 +1,139 @@
+"""End to end: a small synthetic capture is complete, deterministic, and consistent with its
+own cameras (tracked-mesh vertices projected with the KRT land on the rendered masks)."""
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+
+def small_config(**kw):
+    from pica_mi.synth.presets import preset
+
+    base = dict(n_cameras=4, width=40, height=40, spp=2, frames_per_segment=1,
+                albedo_size=64, unwrap_size=64, coarse_vertices=600,
+                segments={"E001_neutral": {}, "E002_jaw_open": {"jawOpen": 1.0}})
+    base.update(kw)
+    return preset("pica", **base)
+
+
+@pytest.fixture(scope="module")
+def small_capture(tmp_path_factory, variant_name):
+    from pica_mi.synth.capture_stage import synthesize
+
+    out = tmp_path_factory.mktemp("synth") / "cap"
+    synthesize(small_config(), out, progress=False)
+    return out
+
+
+def test_capture_is_complete(small_capture):
+    from pica_mi.capture import Capture
+
+    cap = Capture.open(small_capture)
+    info = cap.summary()
+    assert info["num_cameras"] == 4 and info["num_frames"] == 2
+    for key in ("images", "masks", "tracked_meshes", "head_poses", "textures", "backgrounds"):
+        assert info[key]["missing"] == 0, key
+    assert cap.validate(check_images=True) == []
+    manifest = json.loads((small_capture / "manifest.json").read_text())
+    assert manifest["frames"]["E002_jaw_open"]["000001"]["expression"]["jawOpen"] > 0.9
+    assert set(manifest["cameras"]) == set(cap.camera_ids)
+
+
+def test_tracked_mesh_projects_onto_the_mask(small_capture):
+    from scipy.ndimage import binary_dilation
+
+    from pica_mi.capture import Capture
+
+    cap = Capture.open(small_capture)
+    for segment, frame in cap.frames():
+        verts = cap.tracked_mesh(segment, frame)
+        pose = cap.head_pose(segment, frame)
+        world = verts @ pose[:, :3].T + pose[:, 3]
+        for cid in cap.camera_ids:
+            cam = cap.camera(cid)
+            mask = cap.mask(segment, frame, cid)
+            uv, z = cam.project(world)
+            inside = (uv[:, 0] >= 0) & (uv[:, 0] < cam.width - 1) & (uv[:, 1] >= 0) & \
+                     (uv[:, 1] < cam.height - 1) & (z > 0)
+            assert inside.mean() > 0.95
+            px = np.round(uv[inside]).astype(int)
+            # the coarse tracking mesh is a decimation of the rendered head: its vertices fall
+            # on the rendered head (up to a pixel at the silhouette)
+            near_mask = binary_dilation(mask > 0.05, iterations=1)
+            assert near_mask[px[:, 1], px[:, 0]].mean() > 0.995, cid
+            # while the same vertices shifted by a few pixels do not
+            shifted = np.clip(px + [6, 0], 0, cam.width - 1)
+            assert near_mask[shifted[:, 1], shifted[:, 0]].mean() < 0.95
+            # and the mask is not trivially everything
+            assert 0.1 < (mask > 0.5).mean() < 0.9
+
+
+def test_images_show_colour_differences_between_cameras(small_capture):
+    from pica_mi.capture import Capture
+
+    cap = Capture.open(small_capture)
+    manifest = cap.manifest
+    gains = np.array([manifest["cameras"][c]["gain"] for c in cap.camera_ids])
+    assert np.ptp(gains, axis=0).max() > 0.01
+    bgs = [cap.background(c) for c in cap.camera_ids]
+    assert not np.allclose(bgs[0], bgs[1])
+
+
+def test_expression_changes_the_images(small_capture):
+    from pica_mi.capture import Capture
+
+    cap = Capture.open(small_capture)
+    cid = cap.camera_ids[0]
+    a = cap.image("E001_neutral", "000000", cid)
+    b = cap.image("E002_jaw_open", "000001", cid)
+    assert np.abs(a - b).mean() > 0.005
+
+
+def test_synthesis_is_deterministic(small_capture, tmp_path, variant_name):
+    from pica_mi.capture import Capture
+    from pica_mi.synth.capture_stage import synthesize
+
+    cfg = small_config(segments={"E001_neutral": {}})
+    again = synthesize(cfg, tmp_path / "again", progress=False)
+    a, b = Capture.open(small_capture), Capture.open(again)
+    cid = a.camera_ids[1]
+    np.testing.assert_array_equal(a.image("E001_neutral", "000000", cid),
+                                  b.image("E001_neutral", "000000", cid))
+    np.testing.assert_allclose(a.tracked_mesh("E001_neutral", "000000"),
+                               b.tracked_mesh("E001_neutral", "000000"), atol=1e-4)
+
+
+def test_cli_info_and_render(small_capture, tmp_path, variant_name):
+    from pica_mi.cli.main import main
+
+    assert main(["info", str(small_capture)]) == 0
+    out = tmp_path / "preview"
+    assert main(["render", str(small_capture), "--orbit", "3", "--out", str(out),
+                 "--formats", "png,exr,gif", "--quiet"]) == 0
+    assert (out / "orbit.gif").stat().st_size > 100
+    assert len(list(out.glob("orbit*.png"))) == 3 and len(list(out.glob("orbit*.exr"))) == 3
+    cam_out = tmp_path / "cams"
+    cid = json.loads((small_capture / "manifest.json").read_text())["cameras"]
+    first = sorted(cid)[0]
+    assert main(["render", str(small_capture), "--camera", first, "--out", str(cam_out),
+                 "--formats", "png", "--quiet"]) == 0
+    assert (cam_out / f"{first}.png").exists()
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["render", "{cap}", "--camera", "999999", "--out", "{tmp}/x"], "unknown camera id"),
+    (["render", "{cap}", "--segment", "nope", "--out", "{tmp}/x"], "no segment"),
+    (["render", "{cap}", "--formats", "bmp", "--out", "{tmp}/x"], "unknown output format"),
+    (["info", "{tmp}/does-not-exist"], "does-not-exist"),
+    (["synth", "--out", "{cap}"], "not empty"),
+])
+def test_cli_bad_input(small_capture, tmp_path, capsys, argv, message, variant_name):
+    from pica_mi.cli.main import main
+
+    argv = [a.format(cap=small_capture, tmp=tmp_path) for a in argv]
+    assert main(argv) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("pica-mi: error:") and message in err[0]
+    assert not (tmp_path / "x").exists()
