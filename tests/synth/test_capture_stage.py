@@ -137,3 +137,30 @@ def test_cli_bad_input(small_capture, tmp_path, capsys, argv, message, variant_n
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and err[0].startswith("pica-mi: error:") and message in err[0]
     assert not (tmp_path / "x").exists()
+
+
+def test_corpus_and_monocular_presets(tmp_path, variant_name):
+    from pica_mi.capture import Capture
+    from pica_mi.synth.capture_stage import synthesize
+    from pica_mi.synth.presets import preset
+
+    small = dict(n_cameras=3, width=32, height=32, spp=2, albedo_size=64, unwrap_size=64,
+                 coarse_vertices=500)
+    corpus = synthesize(preset("pva", n_identities=2, **small,
+                               segments={"E001_neutral": {}}), tmp_path / "corpus",
+                        progress=False)
+    listing = json.loads((corpus / "corpus.json").read_text())
+    assert listing["identities"] == ["identity000", "identity001"]
+    a = Capture.open(corpus / "identity000")
+    b = Capture.open(corpus / "identity001")
+    assert a.manifest["identity"]["weights"] != b.manifest["identity"]["weights"]
+    cid = a.camera_ids[0]
+    assert np.abs(a.image("E001_neutral", "000000", cid)
+                  - b.image("E001_neutral", "000000", cid)).mean() > 0.01
+
+    mono = synthesize(preset("monocular", frames_per_segment=5, **small), tmp_path / "mono",
+                      progress=False)
+    cap = Capture.open(mono)
+    assert len(cap.cameras) == 1 and cap.num_frames == 5
+    poses = np.stack([cap.head_pose(s, f) for s, f in cap.frames()])
+    assert np.ptp(poses[:, 0, 2]) > 0.05  # the head turns relative to the camera
