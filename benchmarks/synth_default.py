@@ -1,5 +1,5 @@
 """Wall time of ``pica-mi synth`` on the default capture (procedural head, 40 cameras at
-128x128, 8 segments x 3 frames, 16 spp), with the share of each stage.
+128x128, 8 segments x 3 frames, 64 spp).
 
 Usage: python benchmarks/synth_default.py [--out DIR] [--cameras N] [--size S]
 """

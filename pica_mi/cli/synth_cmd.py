@@ -16,7 +16,7 @@ def add_parser(sub) -> None:
     p.add_argument("--cameras", type=int, default=None, dest="n_cameras",
                    help="number of cameras (default 40)")
     p.add_argument("--size", type=int, default=None, help="image width and height (default 128)")
-    p.add_argument("--spp", type=int, default=None, help="path-tracer samples per pixel (16)")
+    p.add_argument("--spp", type=int, default=None, help="path-tracer samples per pixel (default 64, stratified)")
     p.add_argument("--identities", type=int, default=None, dest="n_identities",
                    help="number of people (pva preset: 8)")
     p.add_argument("--frames", type=int, default=None, dest="frames_per_segment",

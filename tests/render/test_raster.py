@@ -210,3 +210,32 @@ def test_gradients_reach_a_torch_producer(variant):
         fd = (loss_of(torch.tensor([eps, 0, 0.0])) - loss_of(torch.tensor([-eps, 0, 0.0]))) / (2 * eps)
     assert abs(g[0]) > 1e-3
     assert g[0] == pytest.approx(float(fd), rel=3e-2)
+
+
+def test_projective_mask_has_silhouette_gradients(variant):
+    """d(covered pixels)/d(vertex) matches the derivative of the projected quad's area."""
+    import drjit as dr
+    import mitsuba as mi
+    from pica_mi.render.raster import render_mask_projective
+
+    cam = pinhole(W=64, H=64, f=70.0)
+    x = dr.ravel(mi.Point3f(np.ascontiguousarray(QUAD_P.T)))
+    dr.enable_grad(x)
+    # wound to face the camera (area emitters are one-sided)
+    mask, _ = render_mask_projective(QUAD_P, QUAD_F[:, ::-1], cam, spp=64, vertex_positions=x)
+    dr.backward(dr.sum(mask))
+    grad = np.array(dr.grad(x)).reshape(-1, 3)
+
+    def area(P):
+        uv, _ = cam.project(P.astype(np.float64))
+        u, v = uv[:, 0], uv[:, 1]
+        return 0.5 * abs(np.dot(u, np.roll(v, -1)) - np.dot(v, np.roll(u, -1)))
+
+    assert float(np.array(dr.sum(mask))) == pytest.approx(area(QUAD_P), rel=0.02)
+    fd = np.zeros((4, 3))
+    for i in range(4):
+        for k in range(2):  # in-plane motion changes the silhouette most
+            P = QUAD_P.astype(np.float64).copy(); P[i, k] += 1e-3
+            a1 = area(P); P[i, k] -= 2e-3
+            fd[i, k] = (a1 - area(P)) / 2e-3
+    np.testing.assert_allclose(grad[:, :2], fd[:, :2], rtol=0.15, atol=0.05 * np.abs(fd).max())
