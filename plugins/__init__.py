@@ -8,13 +8,14 @@ variant is set.
 |-----------------|------------|---------------|
 | ``pica_raster`` | integrator | ``raster.py``        |
 | ``pica_opencv`` | sensor     | ``opencv_sensor.py`` |
+| ``pica_pixel_decoder`` | bsdf | ``pixel_decoder.py`` |
 """
 from __future__ import annotations
 
 import importlib
 import sys
 
-PLUGIN_MODULES = ["raster", "opencv_sensor"]
+PLUGIN_MODULES = ["raster", "opencv_sensor", "pixel_decoder"]
 
 _registered_for: set[str] = set()
 
