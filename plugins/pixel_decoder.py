@@ -72,8 +72,9 @@ class PixelDecoderBSDF(mi.BSDF):
 
     def set_to_local(self, matrix) -> None:
         """World -> head-local (4, 4) transform applied to hit points before decoding."""
-        m = np.asarray(matrix, dtype=np.float32)
-        self.to_local = mi.Transform4f(dr.opaque(mi.Matrix4f, mi.ScalarMatrix4f(m.tolist())))
+        M = mi.Matrix4f(np.asarray(matrix, dtype=np.float32))
+        dr.make_opaque(M)  # a new pose each render must not recompile the kernel
+        self.to_local = mi.Transform4f(M)
 
     def _build_textures(self) -> None:
         filt = dr.FilterMode.Linear

@@ -182,6 +182,8 @@ def _synthesize_identity(cfg: SynthConfig, head, coarse, index: int, out: Path, 
 
     writer = MultifaceWriter(out)
     writer.write_cameras(cameras)
+    _write_json(out / "tracked_mesh" / "parts.json",
+                {name: [int(i) for i in idx] for name, idx in coarse.parts.items()})
     for cam, bg in zip(cameras, backgrounds):
         writer.write_background(cam.id, bg)
     stage = CaptureStage(head, albedo, cameras, cfg.spp, seed)

@@ -1,0 +1,87 @@
+"""The raster path for PiCA: the decoded mesh, the pixel-decoder shader, one sensor moved to
+whichever capture camera is rendered, all bridged from PyTorch once per render."""
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from pica_mi.capture.conventions import mitsuba_perspective_params
+from pica_mi.render.mesh import mitsuba_mesh, split_uv_seams
+from pica_mi.render.sensors import sensor_dict
+
+BSDF_KEY = "avatar.bsdf"
+
+
+class PiCARenderer:
+    """Renders (H, W, 5) = RGB, alpha, mask for a camera, differentiably from torch inputs.
+
+    ``faces``/``uvs``/``face_uvs`` the tracking-mesh topology, ``camera`` any capture camera
+    (fixes the film size), ``pixel_cfg`` the pixel decoder's configuration.
+    """
+
+    def __init__(self, faces, uvs, face_uvs, n_vertices: int, camera, pixel_cfg):
+        import mitsuba as mi
+
+        self.pos_index, r_uvs, r_faces = split_uv_seams(faces, face_uvs, uvs)
+        self.pos_index_t = torch.tensor(self.pos_index, dtype=torch.long)
+        c = pixel_cfg
+        self.bsdf = mi.load_dict({
+            "type": "pica_pixel_decoder",
+            "xyz_layers": ",".join(map(str, c.xyz_layers)),
+            "layers": ",".join(map(str, c.layers)),
+            "omega0": float(c.omega0), "omega": float(c.omega), "xyz_scale": float(c.xyz_scale_mm),
+        })
+        placeholder = np.zeros((len(self.pos_index), 3), np.float32)
+        placeholder[:, 0] = np.arange(len(placeholder))  # any non-degenerate geometry
+        mesh = mitsuba_mesh("avatar", placeholder, r_faces, r_uvs, bsdf=self.bsdf)
+        self.size = (camera.width, camera.height)
+        self.scene = mi.load_dict({
+            "type": "scene",
+            "integrator": {"type": "pica_raster", "buffers": "mask"},
+            "avatar": mesh,
+            "sensor": sensor_dict(camera),
+        })
+        self.params = mi.traverse(self.scene)
+
+    def set_camera(self, camera) -> None:
+        import mitsuba as mi
+
+        if (camera.width, camera.height) != self.size:
+            raise ValueError(f"camera {camera.id} is {camera.width}x{camera.height}; this renderer "
+                             f"renders {self.size[0]}x{self.size[1]}")
+        if camera.has_distortion:
+            raise ValueError(f"camera {camera.id} has lens distortion: undistort the capture "
+                             "images first")
+        p = mitsuba_perspective_params(camera)
+        self.params["sensor.to_world"] = mi.Transform4f(p["to_world"].tolist())
+        W, H = self.size
+        self.params["sensor.x_fov"] = float(np.degrees(2 * np.arctan(0.5 * W / camera.fx)))
+        self.params["sensor.principal_point_offset_x"] = p["principal_point_offset_x"]
+        self.params["sensor.principal_point_offset_y"] = p["principal_point_offset_y"]
+        self.params.update()
+
+    def render(self, vertices_world: torch.Tensor, expression_map: torch.Tensor, decoder,
+               camera, world_to_head: np.ndarray, seed: int = 0) -> torch.Tensor:
+        """vertices_world (V, 3) mm; expression_map (C, w, w) (row 0 = v = 1); ``decoder`` the
+        :class:`PixelDecoderParams`; world_to_head (4, 4). Returns (H, W, 5) torch."""
+        import drjit as dr
+        import mitsuba as mi
+
+        self.set_camera(camera)
+        self.bsdf.set_to_local(world_to_head)
+        render_vertices = vertices_world[self.pos_index_t].contiguous()
+        params, key = self.params, BSDF_KEY
+
+        @dr.wrap(source="torch", target="drjit")
+        def _render(v, expr, uv_map, uv_u, uv_v, weights):
+            params["avatar.vertex_positions"] = mi.Float(v.array)
+            params[f"{key}.expression_code"] = expr
+            params[f"{key}.uv_map"] = uv_map
+            params[f"{key}.uv_u"] = uv_u
+            params[f"{key}.uv_v"] = uv_v
+            params[f"{key}.weights"] = mi.Float(weights.array)
+            params.update()
+            return mi.render(self.scene, params, seed=seed)
+
+        return _render(render_vertices, expression_map.permute(1, 2, 0).contiguous(),
+                       decoder.uv_map, decoder.uv_u, decoder.uv_v, decoder.flat_weights())
