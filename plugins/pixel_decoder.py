@@ -5,7 +5,8 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
-from pica_mi.pica.pixel_decoder import PixelDecoderConfig, evaluate_drjit, uv_code_drjit
+from pica_mi.pica.pixel_decoder import (PixelDecoderConfig, evaluate_drjit, uv_code_drjit,
+                                        weights_as_scalars)
 
 
 def _ints(text: str) -> tuple:
@@ -98,6 +99,7 @@ class PixelDecoderBSDF(mi.BSDF):
                 f"pica_pixel_decoder: {dr.width(self.weights)} weights given, the layers "
                 f"{self.layer_shapes} need {sum(o * i + o for o, i in self.layer_shapes)}")
         self._build_textures()
+        self._scalars = weights_as_scalars(self.weights)
 
     def decode(self, si: mi.SurfaceInteraction3f):
         """Linear RGB (Color3f) at the interaction."""
@@ -105,7 +107,7 @@ class PixelDecoderBSDF(mi.BSDF):
         code = uv_code_drjit(si.uv, self.uv_map_tex, self.uv_u_tex, self.uv_v_tex)
         expr = list(self.expression_tex.eval(si.uv))
         rgb = evaluate_drjit(code, [p.x, p.y, p.z], expr, self.weights, self.layer_shapes,
-                             self.cfg)
+                             self.cfg, self._scalars)
         return mi.Color3f(rgb[0], rgb[1], rgb[2])
 
     def eval_diffuse_reflectance(self, si, active=True):

@@ -20,9 +20,11 @@ class RasterIntegrator(mi.ad.integrators.common.ADIntegrator):
     Rasterizer-style integrator: one primary hit per pixel, no light transport.
 
     RGB is the output of the surface shader attached to the hit shape (its BSDF's
-    ``eval_diffuse_reflectance``: for Mitsuba's ``diffuse`` the albedo, for
-    ``pica_pixel_decoder`` the decoded colour), alpha is coverage, and the requested buffers
-    follow as AOV channels in the order of :data:`BUFFER_CHANNELS`.
+    ``eval_diffuse_reflectance``: for Mitsuba's ``diffuse`` the albedo), alpha is coverage,
+    and the requested buffers follow as AOV channels in the order of :data:`BUFFER_CHANNELS`.
+    When every shape shares one neural shader (an object with ``decode(si)``, such as
+    ``pica_pixel_decoder``), it is evaluated directly on the whole wavefront rather than
+    through a symbolic virtual call, so that its custom backward can launch kernels.
 
     Gradients reach vertex positions as a rasterizer's do: the ray through a fixed pixel is
     intersected with Mitsuba's default differentiable ``ray_intersect``, so the hit's
@@ -103,8 +105,12 @@ class RasterIntegrator(mi.ad.integrators.common.ADIntegrator):
         hit = active & si.is_valid()
 
         if self.shade:
-            bsdf = si.bsdf(ray)
-            rgb = bsdf.eval_diffuse_reflectance(si, hit)
+            direct = self._direct_shader(scene)
+            if direct is not None:
+                # outside a symbolic call: the shader may launch kernels and use custom ops
+                rgb = direct.decode(si)
+            else:
+                rgb = si.bsdf(ray).eval_diffuse_reflectance(si, hit)
             L = dr.select(hit, mi.Spectrum(rgb), mi.Spectrum(0.0))
         else:
             L = mi.Spectrum(0.0)
@@ -124,6 +130,16 @@ class RasterIntegrator(mi.ad.integrators.common.ADIntegrator):
             elif name == "triangle_id":
                 aovs.append(dr.select(hit, mi.Float(si.prim_index), -1.0))
         return L, hit, aovs, None
+
+    @staticmethod
+    def _direct_shader(scene):
+        """The scene's one shader when every shape uses the same shader object with a
+        ``decode(si)`` method (pica-mi's neural shaders), else None."""
+        shaders = {id(s.bsdf()): s.bsdf() for s in scene.shapes()}
+        if len(shaders) != 1:
+            return None
+        (shader,) = shaders.values()
+        return shader if hasattr(shader, "decode") else None
 
     def prepare(self, sensor, seed=0, spp=0, aovs=[]):
         to_world = sensor.world_transform()

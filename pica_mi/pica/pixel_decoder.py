@@ -81,42 +81,144 @@ class PixelDecoderParams(nn.Module):
 
 
 # ----------------------------------------------------------------------------- Dr.Jit
-def _dense_drjit(x: list, flat, offset: int, n_out: int, n_in: int, activation):
+def _reduce_mode():
     import drjit as dr
     import mitsuba as mi
 
-    def weight(k):
-        return dr.gather(mi.Float, flat, mi.UInt32(k))
-
-    out = []
-    for j in range(n_out):
-        acc = weight(offset + n_out * n_in + j)  # bias
-        for i in range(n_in):
-            acc = dr.fma(weight(offset + j * n_in + i), x[i], acc)
-        out.append(activation(acc))
-    return out, offset + n_out * n_in + n_out
+    # weight gradients sum over every shading point: per-thread copies (Expand) beat atomics
+    # by far on the CPU; the GPU backend has no Expand mode
+    return dr.ReduceMode.Expand if mi.variant().startswith("llvm") else dr.ReduceMode.Auto
 
 
-def evaluate_drjit(uv_code: list, xyz: list, expr: list, flat, layer_shapes, cfg: PixelDecoderConfig):
-    """The SIRENs in Dr.Jit. ``uv_code`` (8 Floats), ``xyz`` (3 Floats, already normalized),
-    ``expr`` (4 Floats); ``flat`` the (P,) Float of :meth:`PixelDecoderParams.flat_weights`.
-    Returns 3 Floats (linear RGB)."""
+def weights_as_scalars(flat) -> list:
+    """The (P,) weights as P opaque width-1 Floats, without AD.
+
+    Opaque, so that new weights (every training step) reuse the compiled kernel instead of
+    being baked into it as literals. Reads the array back: call it outside symbolic calls
+    and loops (the shader calls it when its parameters change).
+    """
+    import drjit as dr
+    import mitsuba as mi
+
+    return [dr.opaque(mi.Float, float(v)) for v in dr.detach(flat).numpy()]
+
+
+def _layer_plan(layer_shapes, cfg):
+    """[(n_out, n_in, weight offset, omega or None for linear, starts main net)]."""
+    plan, offset = [], 0
+    n_xyz = len(cfg.xyz_layers)
+    for k, (n_out, n_in) in enumerate(layer_shapes):
+        main_k = k - n_xyz
+        if k < n_xyz:
+            omega = cfg.omega0 if k == 0 else cfg.omega
+        else:
+            last = k == len(layer_shapes) - 1
+            omega = None if last else (cfg.omega0 if main_k == 0 else cfg.omega)
+        plan.append((n_out, n_in, offset, omega, k == n_xyz))
+        offset += n_out * n_in + n_out
+    return plan
+
+
+def _forward(w, uv_code, xyz, expr, plan, keep: bool):
+    """Runs the SIRENs; with ``keep`` also returns each layer's input and sin/cos terms."""
     import drjit as dr
 
-    n_xyz = len(cfg.xyz_layers)
-    offset = 0
-    h = list(xyz)
-    for k, (n_out, n_in) in enumerate(layer_shapes[:n_xyz]):
-        w0 = cfg.omega0 if k == 0 else cfg.omega
-        h, offset = _dense_drjit(h, flat, offset, n_out, n_in, lambda a, w0=w0: dr.sin(w0 * a))
-    h = list(uv_code) + h + list(expr)
-    main = layer_shapes[n_xyz:]
-    for k, (n_out, n_in) in enumerate(main):
-        last = k == len(main) - 1
-        w0 = cfg.omega0 if k == 0 else cfg.omega
-        act = (lambda a: a) if last else (lambda a, w0=w0: dr.sin(w0 * a))
-        h, offset = _dense_drjit(h, flat, offset, n_out, n_in, act)
-    return h
+    h, saved = list(xyz), []
+    for n_out, n_in, off, omega, starts_main in plan:
+        if starts_main:
+            h = list(uv_code) + h + list(expr)
+        pre = []
+        for j in range(n_out):
+            acc = w[off + n_out * n_in + j]
+            for i in range(n_in):
+                acc = dr.fma(w[off + j * n_in + i], h[i], acc)
+            pre.append(acc)
+        if omega is None:
+            out, cos = pre, None
+        else:
+            sc = [dr.sincos(omega * a) for a in pre]
+            out, cos = [v[0] for v in sc], [v[1] for v in sc]
+        if keep:
+            saved.append((h, cos))
+        h = out
+    return h, saved
+
+
+class PixelDecoderOp:
+    """Factory of the Dr.Jit custom op (created lazily: it subclasses ``dr.CustomOp``)."""
+
+    _cls = None
+
+    @classmethod
+    def get(cls):
+        if cls._cls is None:
+            import drjit as dr
+            import mitsuba as mi
+
+            class _Op(dr.CustomOp):
+                """RGB = SIRENs(uv code, xyz, expr; weights), with a hand-written backward
+                that computes every gradient of a shading point in one fused kernel: the
+                weight gradients are scatter-added (Expand mode on the CPU) instead of being
+                reduced one weight at a time by generic AD."""
+
+                def eval(self, uv_code, xyz, expr, flat, scalars, plan):
+                    self.args = (uv_code, xyz, expr, flat, scalars, plan)
+                    out, _ = _forward(scalars, uv_code, xyz, expr, plan, False)
+                    return out
+
+                def backward(self):
+                    uv_code, xyz, expr, flat, w, plan = self.args
+                    _, saved = _forward(w, uv_code, xyz, expr, plan, True)
+                    delta = list(self.grad_out())
+                    width = max(dr.width(d) for d in delta)
+                    grad_w = dr.zeros(mi.Float, dr.width(flat))
+                    mode = _reduce_mode()
+                    idx0 = dr.zeros(mi.UInt32, width)
+                    grad_inputs = None
+                    for layer in range(len(plan) - 1, -1, -1):
+                        n_out, n_in, off, omega, starts_main = plan[layer]
+                        h, cos = saved[layer]
+                        if omega is not None:
+                            delta = [d * omega * c for d, c in zip(delta, cos)]
+                        grad_h = [mi.Float(0.0)] * n_in
+                        for j in range(n_out):
+                            dr.scatter_add(grad_w, delta[j], idx0 + (off + n_out * n_in + j),
+                                           mode=mode)
+                            for i in range(n_in):
+                                k = off + j * n_in + i
+                                dr.scatter_add(grad_w, delta[j] * h[i], idx0 + k, mode=mode)
+                                grad_h[i] = dr.fma(w[k], delta[j], grad_h[i])
+                        if starts_main:
+                            n_code, n_expr = len(uv_code), len(expr)
+                            grad_inputs = (grad_h[:n_code], grad_h[n_in - n_expr:])
+                            delta = grad_h[n_code:n_in - n_expr]
+                        else:
+                            delta = grad_h
+                    self.set_grad_in("uv_code", grad_inputs[0])
+                    self.set_grad_in("expr", grad_inputs[1])
+                    self.set_grad_in("flat", grad_w)
+
+                def name(self):
+                    return "PixelDecoder"
+
+            cls._cls = _Op
+        return cls._cls
+
+
+def evaluate_drjit(uv_code: list, xyz: list, expr: list, flat, layer_shapes,
+                   cfg: PixelDecoderConfig, scalars: list | None = None):
+    """The SIRENs in Dr.Jit. ``uv_code`` (8 Floats), ``xyz`` (3 Floats, already normalized,
+    no gradient: PiCA B.3), ``expr`` (4 Floats); ``flat`` the (P,) Float of
+    :meth:`PixelDecoderParams.flat_weights` and ``scalars`` its
+    :func:`weights_as_scalars` (computed here when not given). Returns 3 Floats (linear
+    RGB), differentiable w.r.t. ``uv_code``, ``expr`` and ``flat``."""
+    import drjit as dr
+
+    plan = _layer_plan(layer_shapes, cfg)
+    if scalars is None:
+        scalars = weights_as_scalars(flat)
+    return list(dr.custom(PixelDecoderOp.get(), list(uv_code), [dr.detach(v) for v in xyz],
+                          list(expr), flat, scalars, plan))
 
 
 def uv_code_drjit(uv, uv_map_tex, uv_u_tex, uv_v_tex) -> list:

@@ -111,8 +111,8 @@ def test_cli_info_and_render(small_capture, tmp_path, variant_name):
     assert main(["info", str(small_capture)]) == 0
     out = tmp_path / "preview"
     assert main(["render", str(small_capture), "--orbit", "3", "--out", str(out),
-                 "--formats", "png,exr,gif", "--quiet"]) == 0
-    assert (out / "orbit.gif").stat().st_size > 100
+                 "--formats", "png,exr,gif,mp4", "--quiet"]) == 0
+    assert (out / "orbit.gif").stat().st_size > 100 and (out / "orbit.mp4").stat().st_size > 100
     assert len(list(out.glob("orbit*.png"))) == 3 and len(list(out.glob("orbit*.exr"))) == 3
     cam_out = tmp_path / "cams"
     cid = json.loads((small_capture / "manifest.json").read_text())["cameras"]
