@@ -8,11 +8,13 @@ from __future__ import annotations
 import argparse
 import sys
 
-from pica_mi.cli import assets_cmd, info_cmd, render_cmd, synth_cmd
+from pica_mi.cli import assets_cmd, eval_cmd, fit_cmd, info_cmd, render_cmd, synth_cmd
 
 COMMANDS = {
     "synth": synth_cmd,
     "info": info_cmd,
+    "fit": fit_cmd,
+    "eval": eval_cmd,
     "render": render_cmd,
     "assets": assets_cmd,
 }

@@ -91,7 +91,7 @@ class PiCAMethod:
             err = ((img[..., :3] - view.image) ** 2 * m).sum()
             fg = m.sum() * 3 + 1e-6
             image_loss = image_loss + err / fg / len(views)
-            sq_err, n_fg = sq_err + float(err), n_fg + float(fg)
+            sq_err, n_fg = sq_err + float(err.detach()), n_fg + float(fg)
         tracked = torch.stack([v.frame.vertices for v in views])
         losses = {
             "image": image_loss,

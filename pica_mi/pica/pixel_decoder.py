@@ -144,6 +144,79 @@ def _forward(w, uv_code, xyz, expr, plan, keep: bool):
     return h, saved
 
 
+#: shading points whose weight gradients one lane sums in registers before scattering them
+FOLD = 16
+
+
+def _point_backward(w, uv_code, xyz, expr, delta, plan):
+    """Gradients of one shading point: per-weight contributions (P,), d/d uv code, d/d expr."""
+    import drjit as dr
+    import mitsuba as mi
+
+    _, saved = _forward(w, uv_code, xyz, expr, plan, True)
+    contrib = [None] * len(w)
+    grad_inputs = None
+    for layer in range(len(plan) - 1, -1, -1):
+        n_out, n_in, off, omega, starts_main = plan[layer]
+        h, cos = saved[layer]
+        if omega is not None:
+            delta = [d * omega * c for d, c in zip(delta, cos)]
+        grad_h = [mi.Float(0.0)] * n_in
+        for j in range(n_out):
+            contrib[off + n_out * n_in + j] = delta[j]
+            for i in range(n_in):
+                k = off + j * n_in + i
+                contrib[k] = delta[j] * h[i]
+                grad_h[i] = dr.fma(w[k], delta[j], grad_h[i])
+        if starts_main:
+            n_code, n_expr = len(uv_code), len(expr)
+            grad_inputs = (grad_h[:n_code], grad_h[n_in - n_expr:])
+            delta = grad_h[n_code:n_in - n_expr]
+        else:
+            delta = grad_h
+    return contrib, grad_inputs[0], grad_inputs[1]
+
+
+def _backward_folded(uv_code, xyz, expr, delta, flat, w, plan):
+    """The custom op's backward. Each lane walks FOLD shading points in a symbolic loop and
+    sums their weight-gradient contributions in registers, so the (P,) weight gradient takes
+    N / FOLD scatter-adds per weight instead of N."""
+    import drjit as dr
+    import mitsuba as mi
+
+    inputs = [mi.Float(v) for v in list(uv_code) + list(xyz) + list(expr) + list(delta)]
+    n = max(dr.width(v) for v in inputs)
+    inputs = [v + dr.zeros(mi.Float, n) if dr.width(v) != n else v for v in inputs]
+    dr.eval(inputs)
+    n_code, n_xyz, n_expr = len(uv_code), len(xyz), len(expr)
+    lanes = (n + FOLD - 1) // FOLD
+    lane = dr.arange(mi.UInt32, lanes)
+    g_code = [dr.zeros(mi.Float, n) for _ in range(n_code)]
+    g_expr = [dr.zeros(mi.Float, n) for _ in range(n_expr)]
+    acc = [dr.zeros(mi.Float, lanes) for _ in range(len(w))]
+
+    def body(g, acc):
+        idx = lane + g * lanes
+        valid = idx < n
+        x = [dr.gather(mi.Float, v, idx, valid) for v in inputs]
+        code, pos = x[:n_code], x[n_code:n_code + n_xyz]
+        ex = x[n_code + n_xyz:n_code + n_xyz + n_expr]
+        d = x[n_code + n_xyz + n_expr:]
+        contrib, gc, ge = _point_backward(w, code, pos, ex, d, plan)
+        for target, value in zip(g_code + g_expr, gc + ge):
+            dr.scatter(target, value, idx, valid)
+        return g + 1, [a + c for a, c in zip(acc, contrib)]
+
+    _, acc = dr.while_loop((mi.UInt32(0), acc), lambda g, acc: g < FOLD, body,
+                           labels=("g", "acc"), mode="symbolic")
+    grad_w = dr.zeros(mi.Float, dr.width(flat))
+    mode = _reduce_mode()
+    zeros = dr.zeros(mi.UInt32, lanes)
+    for k, a in enumerate(acc):
+        dr.scatter_add(grad_w, a, zeros + k, mode=mode)
+    return grad_w, g_code, g_expr
+
+
 class PixelDecoderOp:
     """Factory of the Dr.Jit custom op (created lazily: it subclasses ``dr.CustomOp``)."""
 
@@ -168,34 +241,10 @@ class PixelDecoderOp:
 
                 def backward(self):
                     uv_code, xyz, expr, flat, w, plan = self.args
-                    _, saved = _forward(w, uv_code, xyz, expr, plan, True)
-                    delta = list(self.grad_out())
-                    width = max(dr.width(d) for d in delta)
-                    grad_w = dr.zeros(mi.Float, dr.width(flat))
-                    mode = _reduce_mode()
-                    idx0 = dr.zeros(mi.UInt32, width)
-                    grad_inputs = None
-                    for layer in range(len(plan) - 1, -1, -1):
-                        n_out, n_in, off, omega, starts_main = plan[layer]
-                        h, cos = saved[layer]
-                        if omega is not None:
-                            delta = [d * omega * c for d, c in zip(delta, cos)]
-                        grad_h = [mi.Float(0.0)] * n_in
-                        for j in range(n_out):
-                            dr.scatter_add(grad_w, delta[j], idx0 + (off + n_out * n_in + j),
-                                           mode=mode)
-                            for i in range(n_in):
-                                k = off + j * n_in + i
-                                dr.scatter_add(grad_w, delta[j] * h[i], idx0 + k, mode=mode)
-                                grad_h[i] = dr.fma(w[k], delta[j], grad_h[i])
-                        if starts_main:
-                            n_code, n_expr = len(uv_code), len(expr)
-                            grad_inputs = (grad_h[:n_code], grad_h[n_in - n_expr:])
-                            delta = grad_h[n_code:n_in - n_expr]
-                        else:
-                            delta = grad_h
-                    self.set_grad_in("uv_code", grad_inputs[0])
-                    self.set_grad_in("expr", grad_inputs[1])
+                    grad_w, g_code, g_expr = _backward_folded(
+                        uv_code, xyz, expr, list(self.grad_out()), flat, w, plan)
+                    self.set_grad_in("uv_code", g_code)
+                    self.set_grad_in("expr", g_expr)
                     self.set_grad_in("flat", grad_w)
 
                 def name(self):

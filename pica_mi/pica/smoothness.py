@@ -23,7 +23,8 @@ def cotangent_laplacian(vertices: np.ndarray, faces: np.ndarray) -> torch.Tensor
 
     L = igl.cotmatrix(np.asarray(vertices, np.float64), np.asarray(faces, np.int64)).tocoo()
     idx = torch.tensor(np.stack([L.row, L.col]), dtype=torch.long)
-    return torch.sparse_coo_tensor(idx, torch.tensor(L.data, dtype=torch.float32), L.shape).coalesce()
+    return torch.sparse_coo_tensor(idx, torch.tensor(L.data, dtype=torch.float32), L.shape,
+                                   check_invariants=True).coalesce()
 
 
 class GeometricSmoothness(nn.Module):

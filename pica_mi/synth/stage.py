@@ -25,8 +25,9 @@ class CameraColour:
         return {"gain": [float(v) for v in self.gain], "bias": [float(v) for v in self.bias]}
 
 
-def camera_colours(n: int, seed: int, gain_sigma: float = 0.06,
-                   bias_sigma: float = 0.012) -> list[CameraColour]:
+def camera_colours(n: int, seed: int, gain_sigma: float = 0.035,
+                   bias_sigma: float = 0.008) -> list[CameraColour]:
+    """Residual per-camera colour differences of a calibrated stage (a few percent)."""
     rng = np.random.default_rng([seed, 101])
     out = []
     for _ in range(n):

@@ -1,0 +1,39 @@
+"""``pica-mi eval RUN``: metrics of a fitted avatar on a split, as JSON, plus an image grid
+(ground truth | prediction | error map)."""
+from __future__ import annotations
+
+
+def add_parser(sub) -> None:
+    p = sub.add_parser("eval", help="evaluate a fitted avatar", description=__doc__)
+    p.add_argument("run_dir", metavar="RUN", help="run folder")
+    p.add_argument("--split", required=True,
+                   help="train, heldout-cameras or heldout-expressions")
+    p.add_argument("--out", required=True, help="metrics JSON (other splits in it are kept)")
+    p.add_argument("--capture", default=None, help="capture folder, if it moved")
+    p.add_argument("--max-images", type=int, default=None, help="evaluate at most N views")
+    p.add_argument("--quiet", action="store_true")
+    p.set_defaults(run=run)
+
+
+def run(args) -> int:
+    from pathlib import Path
+
+    import pica_mi
+    from pica_mi.metrics import write_metrics_json
+    from pica_mi.pica.run import evaluate, is_pica_run, open_run
+    from pica_mi.train import SPLIT_NAMES
+
+    if args.split not in SPLIT_NAMES:
+        raise ValueError(f"unknown split '{args.split}'; choose one of {', '.join(SPLIT_NAMES)}")
+    if not is_pica_run(args.run_dir):
+        raise FileNotFoundError(f"{args.run_dir}: not a fitted run (no pica.json)")
+    pica_mi.set_variant(args.variant)
+    method = open_run(args.run_dir, capture_dir=args.capture)
+    out = Path(args.out)
+    grid = out.with_name(f"{out.stem}_{args.split}_grid.png")
+    summary, per_image = evaluate(method, args.split, args.max_images, grid_path=grid,
+                                  progress=not args.quiet)
+    write_metrics_json(out, {args.split: summary}, {args.split: per_image})
+    print(f"{args.split}: MSE {summary['mse']:.2f}, PSNR {summary['psnr']:.2f} dB, "
+          f"SSIM {summary['ssim']:.4f} over {summary['n_images']} images -> {out}, {grid}")
+    return 0

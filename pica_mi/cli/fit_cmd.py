@@ -1,0 +1,75 @@
+"""``pica-mi fit METHOD``: fit an avatar to a capture (PiCA) with progress, checkpoints,
+TensorBoard and a loss plot; ``--resume`` continues a run from its newest good checkpoint."""
+from __future__ import annotations
+
+
+def add_parser(sub) -> None:
+    p = sub.add_parser("fit", help="fit an avatar", description=__doc__)
+    msub = p.add_subparsers(dest="method", required=True, metavar="METHOD")
+    pica = msub.add_parser("pica", help="Pixel Codec Avatars on a multi-view capture")
+    pica.add_argument("--capture", help="capture folder (required unless --resume)")
+    pica.add_argument("--out", required=True, help="run folder")
+    pica.add_argument("--config", default="small", choices=["small", "paper"])
+    pica.add_argument("--iters", type=int, default=None, help="total iterations")
+    pica.add_argument("--batch", type=int, default=None, help="views per step")
+    pica.add_argument("--lr", type=float, default=None)
+    pica.add_argument("--seed", type=int, default=0)
+    pica.add_argument("--heldout-cameras", type=int, default=None,
+                      help="cameras held out for evaluation (default 4)")
+    pica.add_argument("--heldout-segments", type=int, default=None,
+                      help="expression segments held out for evaluation (default 1)")
+    pica.add_argument("--max-minutes", type=float, default=None,
+                      help="stop (with a checkpoint) after this long")
+    pica.add_argument("--checkpoint-every", type=int, default=250)
+    pica.add_argument("--log-every", type=int, default=25)
+    pica.add_argument("--image-every", type=int, default=1000)
+    pica.add_argument("--resume", action="store_true", help="continue the run in --out")
+    pica.add_argument("--quiet", action="store_true")
+    pica.set_defaults(run=run_pica)
+
+
+def run_pica(args) -> int:
+    import json
+    from pathlib import Path
+
+    import torch
+
+    import pica_mi
+    from pica_mi.pica.config import PiCAConfig, get_config
+    from pica_mi.pica.run import RUN_FILE, create_run, open_run
+    from pica_mi.train import Trainer, TrainerConfig
+
+    out = Path(args.out)
+    pica_mi.set_variant(args.variant)
+    if args.resume:
+        if not (out / RUN_FILE).exists():
+            raise FileNotFoundError(f"{out}: no PiCA run to resume (no {RUN_FILE})")
+        cfg = PiCAConfig.from_json(json.loads((out / RUN_FILE).read_text())["config"])
+        method = open_run(out, capture_dir=args.capture, load_weights=False)
+    else:
+        if not args.capture:
+            raise ValueError("--capture is required for a new fit")
+        if out.exists() and any(out.iterdir()):
+            raise ValueError(f"{out}: run folder is not empty (use --resume or another --out)")
+        cfg = get_config(args.config)
+        if args.batch:
+            cfg.batch_size = args.batch
+        if args.lr:
+            cfg.lr = args.lr
+        if args.iters:
+            cfg.iters = args.iters
+        if args.heldout_cameras is not None:
+            cfg.n_heldout_cameras = args.heldout_cameras
+        if args.heldout_segments is not None:
+            cfg.n_heldout_segments = args.heldout_segments
+        method = create_run(args.capture, out, cfg, seed=args.seed)
+    iters = args.iters or cfg.iters
+    tcfg = TrainerConfig(iters=iters, lr=args.lr or cfg.lr, seed=args.seed,
+                         log_every=args.log_every, checkpoint_every=args.checkpoint_every,
+                         image_every=args.image_every, max_minutes=args.max_minutes,
+                         progress=not args.quiet)
+    torch.set_num_threads(max(1, torch.get_num_threads()))
+    final = Trainer(out, method, tcfg).fit(resume=args.resume)
+    print(f"run {out}: step {final.get('step')}, loss {final.get('loss', float('nan')):.5f}, "
+          f"train PSNR (linear, foreground) {final.get('psnr_linear', float('nan')):.2f} dB")
+    return 0

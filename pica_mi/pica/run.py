@@ -1,0 +1,97 @@
+"""A PiCA run folder: creating it (splits, configuration), reopening it, evaluating it.
+
+::
+
+    RUN/pica.json        method configuration and the capture it was fitted to
+    RUN/splits.json      held-out cameras and expression segments
+    RUN/trainer.json     trainer configuration
+    RUN/checkpoints/     step_XXXXXXXX.pt (atomic; the newest good one is used)
+    RUN/metrics.jsonl    training log; RUN/tensorboard/ TensorBoard; RUN/loss.png
+"""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import torch
+
+from pica_mi.capture import Capture
+from pica_mi.capture.images import atomic_write_text
+from pica_mi.pica.config import PiCAConfig
+from pica_mi.pica.method import PiCAMethod
+from pica_mi.train import CheckpointDir, Splits, make_splits
+
+RUN_FILE = "pica.json"
+
+
+def is_pica_run(path) -> bool:
+    return (Path(path) / RUN_FILE).is_file()
+
+
+def create_run(capture_dir, run_dir, cfg: PiCAConfig, seed: int = 0) -> PiCAMethod:
+    """Choose and record the splits and the configuration, and build the method (seeded)."""
+    capture = Capture.open(capture_dir)
+    run_dir = Path(run_dir)
+    if (run_dir / RUN_FILE).exists():
+        raise ValueError(f"{run_dir} already holds a PiCA run; use --resume or another --out")
+    segments = list(capture.segments)
+    splits = make_splits(capture.camera_ids, segments, cfg.n_heldout_cameras,
+                         min(cfg.n_heldout_segments, max(len(segments) - 1, 0)), seed,
+                         camera_positions={c: cam.center for c, cam in capture.cameras.items()})
+    run_dir.mkdir(parents=True, exist_ok=True)
+    splits.save(run_dir / "splits.json")
+    atomic_write_text(run_dir / RUN_FILE, json.dumps({
+        "method": "pica", "capture": str(Path(capture_dir).resolve()), "seed": seed,
+        "config": cfg.to_json()}, indent=1))
+    torch.manual_seed(seed)
+    return PiCAMethod(capture, splits, cfg)
+
+
+def open_run(run_dir, capture_dir=None, load_weights: bool = True) -> PiCAMethod:
+    """Rebuild the method of a run (optionally on a moved capture) with its newest good
+    checkpoint loaded."""
+    run_dir = Path(run_dir)
+    if not is_pica_run(run_dir):
+        raise FileNotFoundError(f"{run_dir}: not a PiCA run (no {RUN_FILE})")
+    info = json.loads((run_dir / RUN_FILE).read_text())
+    cfg = PiCAConfig.from_json(info["config"])
+    capture = Capture.open(capture_dir or info["capture"])
+    splits = Splits.load(run_dir / "splits.json")
+    torch.manual_seed(info.get("seed", 0))
+    method = PiCAMethod(capture, splits, cfg)
+    if load_weights:
+        found = CheckpointDir(run_dir / "checkpoints").latest_good()
+        if found is None:
+            raise FileNotFoundError(f"{run_dir}: no usable checkpoint in checkpoints/")
+        path, state = found
+        method.model.load_state_dict(state["model"])
+        method.checkpoint_step = int(state["step"])
+    return method
+
+
+def evaluate(method: PiCAMethod, split: str, max_images: int | None = None,
+             grid_path=None, progress: bool = True) -> tuple[dict, list]:
+    """Metrics of ``split`` (MSE on 0-255 images over the foreground, PSNR, SSIM) and the
+    per-image list; writes an image grid of a few views when ``grid_path`` is given."""
+    from tqdm.auto import tqdm
+
+    from pica_mi.metrics import MetricsAccumulator, image_grid
+
+    views = method.data.views_of(split)
+    if not views:
+        raise ValueError(f"split {split} has no images")
+    if max_images and len(views) > max_images:
+        step = len(views) / max_images
+        views = [views[int(k * step)] for k in range(max_images)]
+    acc = MetricsAccumulator()
+    rows, labels = [], []
+    pick = {int(k * len(views) / 4) for k in range(4)}
+    for k, (s, f, c) in enumerate(tqdm(views, desc=f"eval {split}", disable=not progress)):
+        p = method.predict(s, f, c)
+        acc.add(f"{s}/{f}/{c}", p["rgb"], p["gt"], p["mask"], segment=s, frame=f, camera=c)
+        if k in pick:
+            rows.append((p["gt"], p["rgb"]))
+            labels.append(f"{s}/{f} cam {c}")
+    if grid_path is not None:
+        image_grid(rows, grid_path, labels=labels, title=f"PiCA, {split}")
+    return acc.summary(), acc.per_image()

@@ -1,0 +1,155 @@
+"""PiCA's networks at full size, the smoothness term, S(G), and a whole fit / resume / eval /
+render round trip through the CLI on a tiny synthetic capture."""
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+import torch
+
+
+@pytest.mark.parametrize("name", ["small", "paper"])
+def test_configs_run_a_forward_pass_at_full_size(name):
+    from pica_mi.pica.config import get_config
+    from pica_mi.pica.model import PiCAModel
+    from pica_mi.pica.pixel_decoder import _bilinear_torch, evaluate_torch
+
+    cfg = get_config(name).model
+    w, T = cfg.position_map_size, cfg.texture_size
+    model = PiCAModel(cfg, np.zeros((3, w, w)), np.zeros((3, T, T)), 1.0, 1.0)
+    with torch.no_grad():
+        mean, logvar = model.encode(torch.rand(1, 3, T, T), torch.rand(1, 3, w, w))
+        assert mean.shape == logvar.shape == (1, 4, 8, 8)
+        G, E = model.decode(mean, torch.tensor([[0.0, 0.0, 1.0]]))
+        assert G.shape == (1, 3, w, w) and E.shape == (1, 4, w, w)
+        uv = torch.rand(100, 2)
+        e = _bilinear_torch(E[0].permute(1, 2, 0), uv)
+        rgb = evaluate_torch(model.pixel_decoder, uv, torch.rand(100, 3), e)
+        assert rgb.shape == (100, 3) and torch.isfinite(rgb).all()
+    # the first conv of every decoder block has a per-channel, per-location bias
+    biases = [b.bias.bias for b in model.geometry_decoder.blocks]
+    assert [tuple(b.shape[1:]) for b in biases][-1] == (3, w, w)
+    if name == "paper":
+        assert [blk.up.out_channels for blk in model.geometry_decoder.blocks] == [32, 16, 16, 8, 3]
+        assert [blk.up.out_channels for blk in model.expression_decoder.blocks] == [32, 16, 16, 8, 4]
+        assert model.expression_decoder.blocks[0].up.in_channels == 7
+
+
+def _grid_mesh(n=12):
+    y, x = np.meshgrid(np.linspace(0, 1, n), np.linspace(0, 1, n), indexing="ij")
+    uvs = np.stack([x.ravel(), y.ravel()], 1).astype(np.float32)
+    verts = np.stack([100 * x.ravel(), 100 * y.ravel(), 10 * np.sin(3 * x.ravel())], 1)
+    f = []
+    for i in range(n - 1):
+        for j in range(n - 1):
+            a = i * n + j
+            f += [[a, a + 1, a + n + 1], [a, a + n + 1, a + n]]
+    return verts.astype(np.float32), np.array(f), uvs
+
+
+def test_position_map_sampling_recovers_the_mesh():
+    from pica_mi.pica.uvmaps import PositionMapper
+
+    verts, faces, uvs = _grid_mesh()
+    mapper = PositionMapper(faces, uvs, faces, len(verts), 64)
+    pm = torch.tensor(mapper.position_map(verts)).permute(2, 0, 1)[None]
+    back = mapper.sample(pm)[0].numpy()
+    np.testing.assert_allclose(back, verts, atol=1.0)  # mm, from a 64 x 64 map of a 100 mm patch
+    assert np.abs(back - verts).mean() < 0.3
+
+
+def test_smoothness_terms():
+    from pica_mi.pica.smoothness import GeometricSmoothness
+
+    verts, faces, _ = _grid_mesh()
+    w = np.full(len(verts), 0.25, np.float32)
+    w[:10] = 1.25
+    s = GeometricSmoothness(verts, faces, w, lambda_g=1.0, lambda_l=0.1, lambda_mu=0.5)
+    v = torch.tensor(verts)[None]
+    assert float(s.laplacian_term(v)) == pytest.approx(0.0, abs=1e-12)
+    # a rigid translation leaves the Laplacian coordinates unchanged
+    assert float(s.laplacian_term(v + 5.0)) == pytest.approx(0.0, abs=1e-10)
+    bumped = v.clone()
+    bumped[0, 60, 2] += 5.0
+    assert float(s.laplacian_term(bumped)) > 1e-9
+    # weighting: the same bump on a high-weight vertex costs more
+    hi, lo = v.clone(), v.clone()
+    hi[0, 5, 2] += 5.0
+    lo[0, 30, 2] += 5.0
+    assert float(s.laplacian_term(hi)) > float(s.laplacian_term(lo))
+    assert float(s.gradient_term(torch.ones(1, 3, 8, 8))) == 0.0
+    assert float(s.gradient_term(torch.randn(1, 3, 8, 8))) > 0.0
+    # moving average (eq. 3)
+    before = s.v_mu.clone()
+    s.update_target(v + 2.0)
+    np.testing.assert_allclose(s.v_mu.numpy(), (0.5 * before + 0.5 * (v[0] + 2.0) / 1000).numpy(),
+                               atol=1e-7)
+
+
+@pytest.fixture(scope="module")
+def tiny_capture(tmp_path_factory, variant_name):
+    from pica_mi.synth.capture_stage import synthesize
+    from pica_mi.synth.presets import preset
+
+    cfg = preset("pica", n_cameras=6, width=40, height=40, spp=2, frames_per_segment=2,
+                 albedo_size=64, unwrap_size=64, coarse_vertices=500,
+                 segments={"E001_neutral": {}, "E002_jaw_open": {"jawOpen": 1.0},
+                           "E003_smile": {"mouthSmile_L": 1.0, "mouthSmile_R": 1.0}})
+    return synthesize(cfg, tmp_path_factory.mktemp("pica") / "cap", progress=False)
+
+
+@pytest.mark.slow
+def test_fit_resume_eval_render(tiny_capture, tmp_path, variant_name, capsys):
+    from pica_mi.cli.main import main
+    from pica_mi.train import read_metrics
+
+    run = tmp_path / "run"
+    base = ["fit", "pica", "--out", str(run), "--checkpoint-every", "10", "--log-every", "5",
+            "--image-every", "0", "--quiet"]
+    assert main(base + ["--capture", str(tiny_capture), "--iters", "20",
+                        "--heldout-cameras", "2", "--heldout-segments", "1"]) == 0
+    splits = json.loads((run / "splits.json").read_text())
+    assert len(splits["heldout_cameras"]) == 2 and len(splits["heldout_segments"]) == 1
+    assert main(base + ["--iters", "30", "--resume"]) == 0
+    log = read_metrics(run)
+    steps = [r["step"] for r in log]
+    assert steps == sorted(set(steps)) and steps[-1] == 30
+    assert log[-1]["loss"] < log[0]["loss"]
+    assert (run / "loss.png").exists()
+
+    metrics = tmp_path / "metrics.json"
+    for split in ("heldout-cameras", "heldout-expressions"):
+        assert main(["eval", str(run), "--split", split, "--out", str(metrics), "--quiet"]) == 0
+    m = json.loads(metrics.read_text())
+    for split in ("heldout-cameras", "heldout-expressions"):
+        assert set(m[split]) >= {"mse", "psnr", "ssim", "n_images"} and m[split]["n_images"] > 0
+        assert 0 < m[split]["mse"] < 255 ** 2 and m[split]["psnr"] > 5
+    assert (tmp_path / "metrics_heldout-cameras_grid.png").stat().st_size > 1000
+
+    out = tmp_path / "render"
+    assert main(["render", str(run), "--orbit", "2", "--out", str(out), "--formats", "png,gif",
+                 "--mesh-out", str(tmp_path / "meshes"), "--quiet"]) == 0
+    assert (out / "orbit.gif").exists() and len(list(out.glob("*.png"))) == 2
+    objs = sorted((tmp_path / "meshes").glob("*.obj"))
+    assert len(objs) == 2 and len(list((tmp_path / "meshes").glob("*.ply"))) == 2
+    assert "vt " in objs[0].read_text()[:200000]
+    assert main(["render", str(run), "--interpolate", "E001_neutral/000000",
+                 "E002_jaw_open/000003", "--steps", "3", "--out", str(tmp_path / "interp"),
+                 "--formats", "png", "--quiet"]) == 0
+    assert len(list((tmp_path / "interp").glob("interp*.png"))) == 3
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["fit", "pica", "--out", "{tmp}/r"], "--capture is required"),
+    (["fit", "pica", "--out", "{tmp}/r", "--resume"], "no PiCA run to resume"),
+    (["eval", "{tmp}", "--split", "test", "--out", "{tmp}/m.json"], "unknown split"),
+    (["eval", "{tmp}", "--split", "train", "--out", "{tmp}/m.json"], "not a fitted run"),
+])
+def test_cli_bad_input(tmp_path, capsys, argv, message):
+    from pica_mi.cli.main import main
+
+    assert main([a.format(tmp=tmp_path) for a in argv]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err[-1].startswith("pica-mi: error:") and message in err[-1]
+    assert not (tmp_path / "m.json").exists() and not (tmp_path / "r" / "pica.json").exists()
