@@ -174,13 +174,9 @@ class HeadModel:
         and ``faces`` (F, 3) int32 into the render vertices; render positions are
         ``shape[positions_index]``. Render vertices are sorted by (vertex, uv index).
         """
-        t = max(int(self.uvs.shape[0]), 1)
-        key = self.faces.astype(np.int64) * t + self.face_uvs.astype(np.int64)
-        uniq, inverse = np.unique(key.ravel(), return_inverse=True)
-        positions_index = uniq // t
-        uvs = self.uvs[uniq % t]
-        faces = inverse.reshape(-1, 3).astype(np.int32)
-        return positions_index, uvs.astype(np.float32), faces
+        from pica_mi.render.mesh import split_uv_seams
+
+        return split_uv_seams(self.faces, self.face_uvs, self.uvs)
 
     # ------------------------------------------------------------------ checks
     def validate(self, require_landmarks: bool = True) -> HeadModel:

@@ -83,5 +83,7 @@ class PiCARenderer:
             params.update()
             return mi.render(self.scene, params, seed=seed)
 
-        return _render(render_vertices, expression_map.permute(1, 2, 0).contiguous(),
-                       decoder.uv_map, decoder.uv_u, decoder.uv_v, decoder.flat_weights())
+        # dr.wrap converts plain tensors only: pass views of the nn.Parameters
+        maps = [t.view_as(t) for t in (decoder.uv_map, decoder.uv_u, decoder.uv_v)]
+        return _render(render_vertices, expression_map.permute(1, 2, 0).contiguous(), *maps,
+                       decoder.flat_weights())

@@ -84,14 +84,15 @@ def evaluate(method: PiCAMethod, split: str, max_images: int | None = None,
         step = len(views) / max_images
         views = [views[int(k * step)] for k in range(max_images)]
     acc = MetricsAccumulator()
-    rows, labels = [], []
+    rows, labels, masks = [], [], []
     pick = {int(k * len(views) / 4) for k in range(4)}
     for k, (s, f, c) in enumerate(tqdm(views, desc=f"eval {split}", disable=not progress)):
         p = method.predict(s, f, c)
         acc.add(f"{s}/{f}/{c}", p["rgb"], p["gt"], p["mask"], segment=s, frame=f, camera=c)
         if k in pick:
             rows.append((p["gt"], p["rgb"]))
+            masks.append(p["mask"])
             labels.append(f"{s}/{f} cam {c}")
     if grid_path is not None:
-        image_grid(rows, grid_path, labels=labels, title=f"PiCA, {split}")
+        image_grid(rows, grid_path, labels=labels, masks=masks, title=f"PiCA, {split}")
     return acc.summary(), acc.per_image()

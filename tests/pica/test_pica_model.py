@@ -153,3 +153,23 @@ def test_cli_bad_input(tmp_path, capsys, argv, message):
     err = capsys.readouterr().err.strip().splitlines()
     assert err[-1].startswith("pica-mi: error:") and message in err[-1]
     assert not (tmp_path / "m.json").exists() and not (tmp_path / "r" / "pica.json").exists()
+
+
+def test_every_parameter_gets_a_gradient(tiny_capture, variant_name):
+    """A training step reaches every trainable parameter (torch and Dr.Jit-evaluated alike)."""
+    from pica_mi.capture import Capture
+    from pica_mi.pica.config import small
+    from pica_mi.pica.method import PiCAMethod
+    from pica_mi.train import make_splits
+
+    cap = Capture.open(tiny_capture)
+    splits = make_splits(cap.camera_ids, list(cap.segments), 1, 1, seed=0)
+    cfg = small()
+    cfg.batch_size = 2
+    torch.manual_seed(0)
+    method = PiCAMethod(cap, splits, cfg)
+    losses = method.training_step(1, np.random.default_rng(0))
+    losses["loss"].backward()
+    missing = [n for n, p in method.model.named_parameters()
+               if p.grad is None or float(p.grad.abs().sum()) == 0.0]
+    assert not missing, missing
