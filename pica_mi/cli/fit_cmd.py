@@ -67,7 +67,8 @@ def run_pica(args) -> int:
     tcfg = TrainerConfig(iters=iters, lr=args.lr or cfg.lr, seed=args.seed,
                          log_every=args.log_every, checkpoint_every=args.checkpoint_every,
                          image_every=args.image_every, max_minutes=args.max_minutes,
-                         progress=not args.quiet)
+                         progress=not args.quiet, lr_final=cfg.lr_final,
+                         param_groups={"pixel_decoder.uv": cfg.map_lr_multiplier})
     torch.set_num_threads(max(1, torch.get_num_threads()))
     final = Trainer(out, method, tcfg).fit(resume=args.resume)
     print(f"run {out}: step {final.get('step')}, loss {final.get('loss', float('nan')):.5f}, "

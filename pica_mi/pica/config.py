@@ -40,6 +40,8 @@ class PiCAConfig:
     loss: PiCALossConfig = field(default_factory=PiCALossConfig)
     batch_size: int = 4
     lr: float = 1e-3
+    lr_final: float = 0.1              # exponential decay to lr * lr_final at the last step
+    map_lr_multiplier: float = 10.0    # the uv encoding maps learn like embeddings, faster
     iters: int = 200000
     n_heldout_cameras: int = 4
     n_heldout_segments: int = 1
@@ -54,8 +56,9 @@ class PiCAConfig:
                                                    for k, v in m["pixel_decoder"].items()})
         m = {k: tuple(v) if isinstance(v, list) else v for k, v in m.items()}
         return cls(name=d["name"], model=PiCAModelConfig(**m), loss=PiCALossConfig(**d["loss"]),
-                   **{k: d[k] for k in ("batch_size", "lr", "iters", "n_heldout_cameras",
-                                        "n_heldout_segments")})
+                   **{k: d[k] for k in ("batch_size", "lr", "lr_final", "map_lr_multiplier",
+                                        "iters", "n_heldout_cameras", "n_heldout_segments")
+                      if k in d})
 
 
 def paper() -> PiCAConfig:
@@ -70,8 +73,8 @@ def small() -> PiCAConfig:
             position_map_size=64, texture_size=256, tex_channels=(32, 32), geom_channels=32,
             encoder_channels=(32, 16, 8), geometry_channels=(32, 16, 3),
             expression_channels=(32, 16, 4),
-            pixel_decoder=PixelDecoderConfig(uv_map_size=128, uv_line_size=128)),
-        batch_size=2, lr=2e-3, iters=6000)
+            pixel_decoder=PixelDecoderConfig(uv_map_size=256, uv_line_size=256)),
+        batch_size=2, lr=2e-3, iters=10000)
 
 
 CONFIGS = {"paper": paper, "small": small}

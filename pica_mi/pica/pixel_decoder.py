@@ -34,6 +34,7 @@ class PixelDecoderConfig:
     omega0: float = 30.0            # SIREN frequency of the first layer of each SIREN
     omega: float = 30.0             # frequency of later layers (init divides by it)
     xyz_scale_mm: float = 120.0     # xyz input = head-local position / this
+    uv_init: float = 1.0            # encoding maps start uniform in [-uv_init, uv_init]
 
     @property
     def in_features(self) -> int:
@@ -55,9 +56,10 @@ class PixelDecoderParams(nn.Module):
         super().__init__()
         self.cfg = cfg
         S, L = cfg.uv_map_size, cfg.uv_line_size
-        self.uv_map = nn.Parameter(torch.empty(S, S, 4).uniform_(-1, 1))
-        self.uv_u = nn.Parameter(torch.empty(L, 2).uniform_(-1, 1))
-        self.uv_v = nn.Parameter(torch.empty(L, 2).uniform_(-1, 1))
+        a = cfg.uv_init
+        self.uv_map = nn.Parameter(torch.empty(S, S, 4).uniform_(-a, a))
+        self.uv_u = nn.Parameter(torch.empty(L, 2).uniform_(-a, a))
+        self.uv_v = nn.Parameter(torch.empty(L, 2).uniform_(-a, a))
         dims = (3,) + tuple(cfg.xyz_layers)
         self.xyz_net = nn.ModuleList(nn.Linear(a, b) for a, b in zip(dims[:-1], dims[1:]))
         dims = (cfg.in_features,) + tuple(cfg.layers)

@@ -26,6 +26,8 @@ class TrainerConfig:
         max_minutes: stop (checkpoint first) after this many minutes of this call to ``fit``;
             None: no limit. Resume to continue.
         progress: show a tqdm progress bar.
+        lr_final: the learning rate decays exponentially from ``lr`` (step 1) to
+            ``lr * lr_final`` (step ``iters``); 1.0 keeps it constant.
         param_groups: parameter-name prefix -> learning-rate multiplier, e.g.
             ``{"decoder.": 0.1}``; the longest matching prefix wins, other parameters use
             ``lr``. Every prefix must match at least one trainable parameter.
@@ -44,6 +46,7 @@ class TrainerConfig:
     max_minutes: float | None = None
     progress: bool = True
     param_groups: dict[str, float] | None = None
+    lr_final: float = 1.0
 
     def __post_init__(self):
         self.betas = tuple(float(b) for b in self.betas)
@@ -60,6 +63,8 @@ class TrainerConfig:
 
         need(is_int(self.iters) and self.iters >= 0, f"iters must be an int >= 0, got {self.iters!r}")
         need(_finite(self.lr) and self.lr > 0, f"lr must be > 0, got {self.lr!r}")
+        need(_finite(self.lr_final) and 0 < self.lr_final <= 1,
+             f"lr_final must be in (0, 1], got {self.lr_final!r}")
         need(len(self.betas) == 2 and all(0 <= b < 1 for b in self.betas),
              f"betas must be two values in [0, 1), got {self.betas!r}")
         need(_finite(self.weight_decay) and self.weight_decay >= 0,

@@ -130,6 +130,16 @@ class Trainer:
         return torch.optim.Adam(groups, lr=cfg.lr, betas=cfg.betas,
                                 weight_decay=cfg.weight_decay)
 
+    def _lr_at(self, step: int) -> float:
+        cfg = self.config
+        frac = (step - 1) / max(cfg.iters - 1, 1)
+        return cfg.lr * cfg.lr_final ** min(max(frac, 0.0), 1.0)
+
+    def _set_lr(self, step: int) -> None:
+        lr = self._lr_at(step)
+        for g, mult in zip(self.optimizer.param_groups, self._group_mults):
+            g["lr"] = lr * mult
+
     def _apply_config_hyperparameters(self) -> None:
         for g, mult in zip(self.optimizer.param_groups, self._group_mults):
             g["lr"] = self.config.lr * mult
@@ -338,6 +348,8 @@ class Trainer:
                 if not math.isfinite(grad_norm):
                     fail(s, "gradient norm", {**values, "grad_norm": grad_norm})
                 phase = "update"
+                if self.config.lr_final != 1.0:
+                    self._set_lr(s)
                 self.optimizer.step()
                 self.optimizer.zero_grad(set_to_none=True)
                 after = getattr(method, "after_step", None)

@@ -244,3 +244,20 @@ def test_config_json_round_trip_and_errors():
         TrainerConfig.from_json('{"iter": 5}')
     with pytest.raises(ValueError, match="log_every"):
         TrainerConfig(log_every=0)
+
+
+def test_learning_rate_decays_exponentially_and_resumes_exactly(tmp_path):
+    straight = Trainer(tmp_path / "a", ToyMethod(seed=1), cfg(lr_final=0.01, param_groups={"encoder": 2.0}))
+    straight.fit()
+    lrs = [g["lr"] for g in straight.optimizer.param_groups]
+    assert sorted(lrs) == pytest.approx(sorted([1e-4, 2e-4]))
+    assert straight._lr_at(1) == pytest.approx(1e-2) and straight._lr_at(30) == pytest.approx(1e-4)
+    assert straight._lr_at(16) == pytest.approx(1e-2 * 0.01 ** (15 / 29))
+    Trainer(tmp_path / "b", ToyMethod(seed=1), cfg(iters=12, lr_final=0.01 ** (11 / 29),
+                                                  param_groups={"encoder": 2.0})).fit()
+    # resuming with the full schedule continues it where it stopped
+    resumed = Trainer(tmp_path / "b", ToyMethod(seed=1), cfg(lr_final=0.01, param_groups={"encoder": 2.0}))
+    resumed.fit(resume=True)
+    assert_same_state(straight.method.model, resumed.method.model, atol=1e-6)
+    with pytest.raises(ValueError, match="lr_final"):
+        TrainerConfig(lr_final=0.0)
