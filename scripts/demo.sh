@@ -1,15 +1,27 @@
 #!/usr/bin/env bash
 # The main job on the built-in default data: synthesize the default capture (procedural head,
-# 40 cameras at 128x128, 8 expression segments), describe it, and render a turntable preview.
-# Outputs go to ./out/ (override with OUT=...).
+# 40 cameras at 128x128, 8 expression segments), fit a short PiCA avatar to it, evaluate it on
+# held-out cameras and expressions, and render a turntable of the avatar.
+# Outputs go to ./out/ (override with OUT=...; FIT_MINUTES=... sets the fit's length, default 5).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 bash scripts/setup.sh
 OUT=${OUT:-out}
+MINUTES=${FIT_MINUTES:-5}
 PM=.venv/bin/pica-mi
 if [ ! -f "$OUT/capture/manifest.json" ]; then
   $PM synth --preset pica --out "$OUT/capture" --overwrite
 fi
 $PM info "$OUT/capture"
-$PM render "$OUT/capture" --orbit 24 --out "$OUT/preview" --formats png,gif
-echo "[demo] capture in $OUT/capture, preview in $OUT/preview/orbit.gif"
+if [ -f "$OUT/pica/pica.json" ]; then
+  $PM fit pica --out "$OUT/pica" --resume --iters 100000 --max-minutes "$MINUTES"
+else
+  $PM fit pica --capture "$OUT/capture" --out "$OUT/pica" --config small --iters 100000 \
+    --max-minutes "$MINUTES"
+fi
+for split in heldout-cameras heldout-expressions; do
+  $PM eval "$OUT/pica" --split "$split" --out "$OUT/pica/metrics.json" --quiet
+done
+$PM render "$OUT/pica" --orbit 24 --out "$OUT/pica/turntable" --formats png,gif --quiet
+echo "[demo] capture: $OUT/capture  avatar: $OUT/pica  metrics: $OUT/pica/metrics.json"
+echo "[demo] turntable: $OUT/pica/turntable/orbit.gif  losses: $OUT/pica/loss.png"
