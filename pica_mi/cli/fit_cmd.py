@@ -18,6 +18,9 @@ def add_parser(sub) -> None:
                       help="cameras held out for evaluation (default 4)")
     pica.add_argument("--heldout-segments", type=int, default=None,
                       help="expression segments held out for evaluation (default 1)")
+    pica.add_argument("--heldout-policy", default="random", choices=["random", "spread"],
+                      help="random (default) or spread: farthest-point cameras over the rig, "
+                           "its extreme views")
     pica.add_argument("--max-minutes", type=float, default=None,
                       help="stop (with a checkpoint) after this long")
     pica.add_argument("--checkpoint-every", type=int, default=250)
@@ -62,7 +65,8 @@ def run_pica(args) -> int:
             cfg.n_heldout_cameras = args.heldout_cameras
         if args.heldout_segments is not None:
             cfg.n_heldout_segments = args.heldout_segments
-        method = create_run(args.capture, out, cfg, seed=args.seed)
+        method = create_run(args.capture, out, cfg, seed=args.seed,
+                            heldout_policy=args.heldout_policy)
     iters = args.iters or cfg.iters
     tcfg = TrainerConfig(iters=iters, lr=args.lr or cfg.lr, seed=args.seed,
                          log_every=args.log_every, checkpoint_every=args.checkpoint_every,

@@ -18,7 +18,7 @@ PyTorch (the reference for tests and benchmarks).
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import torch
 from torch import nn
@@ -228,7 +228,6 @@ class PixelDecoderOp:
     def get(cls):
         if cls._cls is None:
             import drjit as dr
-            import mitsuba as mi
 
             class _Op(dr.CustomOp):
                 """RGB = SIRENs(uv code, xyz, expr; weights), with a hand-written backward

@@ -28,8 +28,15 @@ def is_pica_run(path) -> bool:
     return (Path(path) / RUN_FILE).is_file()
 
 
-def create_run(capture_dir, run_dir, cfg: PiCAConfig, seed: int = 0) -> PiCAMethod:
-    """Choose and record the splits and the configuration, and build the method (seeded)."""
+def create_run(capture_dir, run_dir, cfg: PiCAConfig, seed: int = 0,
+               heldout_policy: str = "random") -> PiCAMethod:
+    """Choose and record the splits and the configuration, and build the method (seeded).
+
+    ``heldout_policy``: ``random`` holds out a seeded random choice of cameras; ``spread``
+    picks them by farthest-point sampling over the rig, which favours its extreme
+    (extrapolated) views."""
+    if heldout_policy not in ("random", "spread"):
+        raise ValueError(f"unknown held-out policy '{heldout_policy}'; choose random or spread")
     capture = Capture.open(capture_dir)
     run_dir = Path(run_dir)
     if (run_dir / RUN_FILE).exists():
@@ -37,7 +44,8 @@ def create_run(capture_dir, run_dir, cfg: PiCAConfig, seed: int = 0) -> PiCAMeth
     segments = list(capture.segments)
     splits = make_splits(capture.camera_ids, segments, cfg.n_heldout_cameras,
                          min(cfg.n_heldout_segments, max(len(segments) - 1, 0)), seed,
-                         camera_positions={c: cam.center for c, cam in capture.cameras.items()})
+                         camera_positions=None if heldout_policy == "random" else
+                         {c: cam.center for c, cam in capture.cameras.items()})
     run_dir.mkdir(parents=True, exist_ok=True)
     splits.save(run_dir / "splits.json")
     atomic_write_text(run_dir / RUN_FILE, json.dumps({

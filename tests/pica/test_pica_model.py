@@ -173,3 +173,12 @@ def test_every_parameter_gets_a_gradient(tiny_capture, variant_name):
     missing = [n for n, p in method.model.named_parameters()
                if p.grad is None or float(p.grad.abs().sum()) == 0.0]
     assert not missing, missing
+
+
+def test_unknown_heldout_policy_is_refused(tmp_path):
+    from pica_mi.pica.config import small
+    from pica_mi.pica.run import create_run
+
+    with pytest.raises(ValueError, match="held-out policy"):
+        create_run(tmp_path / "nothing", tmp_path / "run", small(), heldout_policy="best")
+    assert not (tmp_path / "run").exists()

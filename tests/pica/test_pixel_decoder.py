@@ -26,7 +26,6 @@ def _setup(seed=0, S=8, L=8):
 
 
 def _push(r, params, expr):
-    import drjit as dr
     import mitsuba as mi
 
     p = r.params
