@@ -8,15 +8,16 @@ cd "$(dirname "$0")/.."
 bash scripts/setup.sh
 OUT=${OUT:-out}
 MINUTES=${FIT_MINUTES:-5}
+ITERS=$((MINUTES * 560))   # about 9.5 steps/s on 2 cores; sets the learning-rate schedule
 PM=.venv/bin/pica-mi
 if [ ! -f "$OUT/capture/manifest.json" ]; then
   $PM synth --preset pica --out "$OUT/capture" --overwrite
 fi
 $PM info "$OUT/capture"
 if [ -f "$OUT/pica/pica.json" ]; then
-  $PM fit pica --out "$OUT/pica" --resume --iters 100000 --max-minutes "$MINUTES"
+  echo "[demo] $OUT/pica holds a fitted avatar already (delete it to fit again)"
 else
-  $PM fit pica --capture "$OUT/capture" --out "$OUT/pica" --config small --iters 100000 \
+  $PM fit pica --capture "$OUT/capture" --out "$OUT/pica" --config small --iters "$ITERS" \
     --max-minutes "$MINUTES"
 fi
 for split in heldout-cameras heldout-expressions; do
