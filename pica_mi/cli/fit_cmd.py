@@ -1,5 +1,8 @@
 """``pica-mi fit METHOD``: fit an avatar to a capture (PiCA) with progress, checkpoints,
-TensorBoard and a loss plot; ``--resume`` continues a run from its newest good checkpoint."""
+TensorBoard and a loss plot; ``--resume`` continues a run from its newest good checkpoint.
+
+Data-parallel: ``torchrun --nproc-per-node N -m pica_mi.cli.main fit ...`` (``--batch`` is the
+global batch and must be a multiple of N; see :mod:`pica_mi.train.distributed`)."""
 from __future__ import annotations
 
 
@@ -24,6 +27,8 @@ def add_parser(sub) -> None:
     pica.add_argument("--max-minutes", type=float, default=None,
                       help="stop (with a checkpoint) after this long")
     pica.add_argument("--checkpoint-every", type=int, default=250)
+    pica.add_argument("--keep-checkpoints", type=int, default=3,
+                      help="how many of the newest checkpoints to keep")
     pica.add_argument("--log-every", type=int, default=25)
     pica.add_argument("--image-every", type=int, default=1000)
     pica.add_argument("--resume", action="store_true", help="continue the run in --out")
@@ -32,49 +37,83 @@ def add_parser(sub) -> None:
 
 
 def run_pica(args) -> int:
-    import json
     from pathlib import Path
 
     import torch
 
     import pica_mi
-    from pica_mi.pica.config import PiCAConfig, get_config
-    from pica_mi.pica.run import RUN_FILE, create_run, open_run
     from pica_mi.train import Trainer, TrainerConfig
+    from pica_mi.train import distributed as dist
 
     out = Path(args.out)
     pica_mi.set_variant(args.variant)
-    if args.resume:
-        if not (out / RUN_FILE).exists():
-            raise FileNotFoundError(f"{out}: no PiCA run to resume (no {RUN_FILE})")
+    dist.init_from_env()
+    try:
+        cfg, method = _pica_method(args, out)
+        tcfg = TrainerConfig(iters=args.iters or cfg.iters, lr=args.lr or cfg.lr,
+                             seed=args.seed, log_every=args.log_every,
+                             checkpoint_every=args.checkpoint_every,
+                             keep_checkpoints=args.keep_checkpoints,
+                             image_every=args.image_every, max_minutes=args.max_minutes,
+                             progress=not args.quiet, lr_final=cfg.lr_final,
+                             param_groups={"pixel_decoder.uv": cfg.map_lr_multiplier})
+        torch.set_num_threads(max(1, torch.get_num_threads()))
+        final = Trainer(out, method, tcfg).fit(resume=args.resume)
+        if dist.is_main():
+            print(f"run {out}: step {final.get('step')}, "
+                  f"loss {final.get('loss', float('nan')):.5f}, train PSNR (linear, "
+                  f"foreground) {final.get('psnr_linear', float('nan')):.2f} dB"
+                  + (f", {dist.world_size()} processes" if dist.is_distributed() else ""))
+        return 0
+    finally:
+        dist.shutdown()
+
+
+def _pica_method(args, out):
+    """(PiCAConfig, PiCAMethod) of a new or resumed run. Under torchrun rank 0 validates and
+    writes the run folder first; the other processes then open it."""
+    import json
+
+    from pica_mi.pica.config import PiCAConfig, get_config
+    from pica_mi.pica.run import RUN_FILE, create_run, open_run
+    from pica_mi.train import distributed as dist
+
+    if not dist.is_main():
+        problem = dist.broadcast_object(None)
+        if problem is not None:
+            raise RuntimeError(f"rank 0 could not set up the run: {problem}")
         cfg = PiCAConfig.from_json(json.loads((out / RUN_FILE).read_text())["config"])
-        method = open_run(out, capture_dir=args.capture, load_weights=False)
-    else:
-        if not args.capture:
-            raise ValueError("--capture is required for a new fit")
-        if out.exists() and any(out.iterdir()):
-            raise ValueError(f"{out}: run folder is not empty (use --resume or another --out)")
-        cfg = get_config(args.config)
-        if args.batch:
-            cfg.batch_size = args.batch
-        if args.lr:
-            cfg.lr = args.lr
-        if args.iters:
-            cfg.iters = args.iters
-        if args.heldout_cameras is not None:
-            cfg.n_heldout_cameras = args.heldout_cameras
-        if args.heldout_segments is not None:
-            cfg.n_heldout_segments = args.heldout_segments
-        method = create_run(args.capture, out, cfg, seed=args.seed,
-                            heldout_policy=args.heldout_policy)
-    iters = args.iters or cfg.iters
-    tcfg = TrainerConfig(iters=iters, lr=args.lr or cfg.lr, seed=args.seed,
-                         log_every=args.log_every, checkpoint_every=args.checkpoint_every,
-                         image_every=args.image_every, max_minutes=args.max_minutes,
-                         progress=not args.quiet, lr_final=cfg.lr_final,
-                         param_groups={"pixel_decoder.uv": cfg.map_lr_multiplier})
-    torch.set_num_threads(max(1, torch.get_num_threads()))
-    final = Trainer(out, method, tcfg).fit(resume=args.resume)
-    print(f"run {out}: step {final.get('step')}, loss {final.get('loss', float('nan')):.5f}, "
-          f"train PSNR (linear, foreground) {final.get('psnr_linear', float('nan')):.2f} dB")
-    return 0
+        return cfg, open_run(out, capture_dir=args.capture, load_weights=False)
+    try:
+        if args.resume:
+            if not (out / RUN_FILE).exists():
+                raise FileNotFoundError(f"{out}: no PiCA run to resume (no {RUN_FILE})")
+            cfg = PiCAConfig.from_json(json.loads((out / RUN_FILE).read_text())["config"])
+            method = open_run(out, capture_dir=args.capture, load_weights=False)
+        else:
+            if not args.capture:
+                raise ValueError("--capture is required for a new fit")
+            if out.exists() and any(out.iterdir()):
+                raise ValueError(f"{out}: run folder is not empty (use --resume or another "
+                                 "--out)")
+            cfg = get_config(args.config)
+            if args.batch:
+                cfg.batch_size = args.batch
+            if args.lr:
+                cfg.lr = args.lr
+            if args.iters:
+                cfg.iters = args.iters
+            if args.heldout_cameras is not None:
+                cfg.n_heldout_cameras = args.heldout_cameras
+            if args.heldout_segments is not None:
+                cfg.n_heldout_segments = args.heldout_segments
+            if cfg.batch_size % dist.world_size():
+                raise ValueError(f"--batch {cfg.batch_size} does not split evenly over "
+                                 f"{dist.world_size()} processes")
+            method = create_run(args.capture, out, cfg, seed=args.seed,
+                                heldout_policy=args.heldout_policy)
+    except Exception as exc:
+        dist.broadcast_object(f"{type(exc).__name__}: {exc}")
+        raise
+    dist.broadcast_object(None)
+    return cfg, method

@@ -10,6 +10,7 @@ from pica_mi.pica.datamanager import PiCADataManager, View, region_weights_from_
 from pica_mi.pica.model import PiCAModel
 from pica_mi.pica.renderer import PiCARenderer
 from pica_mi.pica.smoothness import GeometricSmoothness
+from pica_mi.train import distributed as dist
 
 
 def _pose_matrices(pose: np.ndarray):
@@ -68,25 +69,31 @@ class PiCAMethod:
         return {"z": z, "G": G, "E": E, "vertices": self.data.mapper.sample(G)}
 
     def render_view(self, vertices: torch.Tensor, E: torch.Tensor, view_pose: np.ndarray,
-                    camera, seed: int = 0) -> torch.Tensor:
-        """vertices (V, 3) head-local, E (4, w, w) -> (H, W, 5) (RGB, alpha, mask)."""
+                    camera, seed: int = 0, slot: int = 0) -> torch.Tensor:
+        """vertices (V, 3) head-local, E (4, w, w) -> (H, W, 5) (RGB, alpha, mask); ``slot``:
+        the batch element (see :class:`PiCARenderer`)."""
         h2w, w2h = _pose_matrices(view_pose)
         R = torch.tensor(h2w[:3, :3], dtype=torch.float32)
         t = torch.tensor(h2w[:3, 3], dtype=torch.float32)
         world = vertices @ R.T + t
-        return self.renderer.render(world, E, self.model.pixel_decoder, camera, w2h, seed=seed)
+        return self.renderer.render(world, E, self.model.pixel_decoder, camera, w2h, seed=seed,
+                                    slot=slot)
 
     # ------------------------------------------------------------------ training
     def training_step(self, step: int, rng: np.random.Generator) -> dict:
+        """One step on ``cfg.batch_size`` views; under data parallelism every process draws
+        the same global batch and works on its own slice of it (losses are means over it)."""
         views = self.data.sample(rng, self.cfg.batch_size)
         eps = torch.from_numpy(rng.standard_normal((len(views), self.cfg.model.latent_channels, 8, 8))
                                .astype(np.float32))
+        views, eps = dist.shard(views), dist.shard(eps)
         out = self.decode_views(views, eps)
         L = self.cfg.loss
         image_loss, sq_err, n_fg = 0.0, 0.0, 0.0
         for b, view in enumerate(views):
             cam = self.data.capture.camera(view.camera_id)
-            img = self.render_view(out["vertices"][b], out["E"][b], view.frame.pose, cam, seed=step)
+            img = self.render_view(out["vertices"][b], out["E"][b], view.frame.pose, cam,
+                                   seed=step, slot=b)
             m = view.mask[..., None]
             err = ((img[..., :3] - view.image) ** 2 * m).sum()
             fg = m.sum() * 3 + 1e-6
@@ -108,7 +115,9 @@ class PiCAMethod:
 
     def after_step(self, step: int) -> None:
         if self._last_vertices is not None:
-            self.model.smoothness.update_target(self._last_vertices)
+            batch_mean = self._last_vertices.mean(0, keepdim=True)
+            dist.all_reduce_mean([batch_mean])
+            self.model.smoothness.update_target(batch_mean)
 
     # ------------------------------------------------------------------ prediction
     @torch.no_grad()

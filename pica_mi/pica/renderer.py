@@ -12,20 +12,38 @@ from pica_mi.render.sensors import sensor_dict
 BSDF_KEY = "avatar.bsdf"
 
 
+class _Slot:
+    """One Mitsuba scene (mesh, pixel-decoder shader, sensor) and its traversed parameters."""
+
+    def __init__(self, scene, params, bsdf):
+        self.scene, self.params, self.bsdf = scene, params, bsdf
+
+
 class PiCARenderer:
     """Renders (H, W, 5) = RGB, alpha, mask for a camera, differentiably from torch inputs.
 
     ``faces``/``uvs``/``face_uvs`` the tracking-mesh topology, ``camera`` any capture camera
     (fixes the film size), ``pixel_cfg`` the pixel decoder's configuration.
+
+    Each batch element renders into a scene of its own (``slot``): Mitsuba's differentiable
+    render replays the scene in the backward pass, so the scene must still hold that element's
+    mesh, camera and maps when ``backward`` runs. Sharing one scene across the renders of a
+    batch would give every render the gradients of the last one.
     """
 
     def __init__(self, faces, uvs, face_uvs, n_vertices: int, camera, pixel_cfg):
+        self.pos_index, self._r_uvs, self._r_faces = split_uv_seams(faces, face_uvs, uvs)
+        self.pos_index_t = torch.tensor(self.pos_index, dtype=torch.long)
+        self.pixel_cfg = pixel_cfg
+        self.size = (camera.width, camera.height)
+        self._camera0 = camera
+        self._slots: list[_Slot] = []
+
+    def _new_slot(self) -> _Slot:
         import mitsuba as mi
 
-        self.pos_index, r_uvs, r_faces = split_uv_seams(faces, face_uvs, uvs)
-        self.pos_index_t = torch.tensor(self.pos_index, dtype=torch.long)
-        c = pixel_cfg
-        self.bsdf = mi.load_dict({
+        c = self.pixel_cfg
+        bsdf = mi.load_dict({
             "type": "pica_pixel_decoder",
             "xyz_layers": ",".join(map(str, c.xyz_layers)),
             "layers": ",".join(map(str, c.layers)),
@@ -33,17 +51,21 @@ class PiCARenderer:
         })
         placeholder = np.zeros((len(self.pos_index), 3), np.float32)
         placeholder[:, 0] = np.arange(len(placeholder))  # any non-degenerate geometry
-        mesh = mitsuba_mesh("avatar", placeholder, r_faces, r_uvs, bsdf=self.bsdf)
-        self.size = (camera.width, camera.height)
-        self.scene = mi.load_dict({
+        mesh = mitsuba_mesh("avatar", placeholder, self._r_faces, self._r_uvs, bsdf=bsdf)
+        scene = mi.load_dict({
             "type": "scene",
             "integrator": {"type": "pica_raster", "buffers": "mask"},
             "avatar": mesh,
-            "sensor": sensor_dict(camera),
+            "sensor": sensor_dict(self._camera0),
         })
-        self.params = mi.traverse(self.scene)
+        return _Slot(scene, mi.traverse(scene), bsdf)
 
-    def set_camera(self, camera) -> None:
+    def slot(self, index: int = 0) -> _Slot:
+        while len(self._slots) <= index:
+            self._slots.append(self._new_slot())
+        return self._slots[index]
+
+    def set_camera(self, camera, slot: int = 0) -> None:
         import mitsuba as mi
 
         if (camera.width, camera.height) != self.size:
@@ -53,24 +75,28 @@ class PiCARenderer:
             raise ValueError(f"camera {camera.id} has lens distortion: undistort the capture "
                              "images first")
         p = mitsuba_perspective_params(camera)
-        self.params["sensor.to_world"] = mi.Transform4f(p["to_world"].tolist())
+        params = self.slot(slot).params
+        params["sensor.to_world"] = mi.Transform4f(p["to_world"].tolist())
         W, H = self.size
-        self.params["sensor.x_fov"] = float(np.degrees(2 * np.arctan(0.5 * W / camera.fx)))
-        self.params["sensor.principal_point_offset_x"] = p["principal_point_offset_x"]
-        self.params["sensor.principal_point_offset_y"] = p["principal_point_offset_y"]
-        self.params.update()
+        params["sensor.x_fov"] = float(np.degrees(2 * np.arctan(0.5 * W / camera.fx)))
+        params["sensor.principal_point_offset_x"] = p["principal_point_offset_x"]
+        params["sensor.principal_point_offset_y"] = p["principal_point_offset_y"]
+        params.update()
 
     def render(self, vertices_world: torch.Tensor, expression_map: torch.Tensor, decoder,
-               camera, world_to_head: np.ndarray, seed: int = 0) -> torch.Tensor:
+               camera, world_to_head: np.ndarray, seed: int = 0, slot: int = 0) -> torch.Tensor:
         """vertices_world (V, 3) mm; expression_map (C, w, w) (row 0 = v = 1); ``decoder`` the
-        :class:`PixelDecoderParams`; world_to_head (4, 4). Returns (H, W, 5) torch."""
+        :class:`PixelDecoderParams`; world_to_head (4, 4); ``slot`` the batch element (renders
+        whose gradients are pending at the same time need different slots). Returns
+        (H, W, 5) torch."""
         import drjit as dr
         import mitsuba as mi
 
-        self.set_camera(camera)
-        self.bsdf.set_to_local(world_to_head)
+        self.set_camera(camera, slot)
+        target = self.slot(slot)
+        target.bsdf.set_to_local(world_to_head)
         render_vertices = vertices_world[self.pos_index_t].contiguous()
-        params, key = self.params, BSDF_KEY
+        scene, params, key = target.scene, target.params, BSDF_KEY
 
         @dr.wrap(source="torch", target="drjit")
         def _render(v, expr, uv_map, uv_u, uv_v, weights):
@@ -81,7 +107,7 @@ class PiCARenderer:
             params[f"{key}.uv_v"] = uv_v
             params[f"{key}.weights"] = mi.Float(weights.array)
             params.update()
-            return mi.render(self.scene, params, seed=seed)
+            return mi.render(scene, params, seed=seed)
 
         # dr.wrap converts plain tensors only: pass views of the nn.Parameters
         maps = [t.view_as(t) for t in (decoder.uv_map, decoder.uv_u, decoder.uv_v)]

@@ -15,6 +15,10 @@ optional gradient clipping, ``optimizer.step()``, ``optimizer.zero_grad(set_to_n
 ``method.after_step(s)`` under ``torch.no_grad``. A checkpoint "of step s" is the state after
 all of that. Logged scalars are means over the steps since the previous log (the partial sums
 are checkpointed, so a resumed run logs the same values as an uninterrupted one).
+
+Under ``torchrun`` (see :mod:`pica_mi.train.distributed`) gradients and logged scalars are
+averaged over the processes after ``backward``, stop decisions (``max_minutes``, SIGINT) are
+shared, and only rank 0 writes the run folder.
 """
 from __future__ import annotations
 
@@ -33,8 +37,9 @@ import torch
 from tqdm.auto import tqdm
 
 from pica_mi.capture.images import atomic_write_text
-from pica_mi.train.checkpoint import (CheckpointDir, CheckpointError, set_rng_state,
-                                      set_torch_rng_states, torch_rng_states)
+from pica_mi.train import distributed as dist
+from pica_mi.train.checkpoint import (CheckpointDir, CheckpointError, load_checkpoint,
+                                      set_rng_state, set_torch_rng_states, torch_rng_states)
 from pica_mi.train.config import TrainerConfig
 from pica_mi.train.logging import RunLogger, plot_losses, read_metrics
 from pica_mi.train.method import Method, check_method
@@ -182,6 +187,8 @@ class Trainer:
         return extra
 
     def _save(self, sums: dict[str, list]) -> Path:
+        if not dist.is_main():
+            return self.checkpoints.path_for(self.step)
         return self.checkpoints.save(self.step, self.method.model, self.optimizer, self.rng,
                                      self._trainer_extra(sums))
 
@@ -270,16 +277,28 @@ class Trainer:
         if existing and not resume:
             raise ValueError(f"{self.run_dir}: a run with {len(existing)} checkpoint(s) (newest "
                              f"{existing[-1][1].name}) exists; use --resume or another --out")
+        if not dist.is_main():
+            return self._fit(resume, existing)
         self.run_dir.mkdir(parents=True, exist_ok=True)
         with _RunLock(self.run_dir):
             return self._fit(resume, existing)
+
+    def _latest_good(self) -> tuple[Path, dict] | None:
+        """Rank 0 picks the newest readable checkpoint (setting corrupt ones aside); the other
+        processes load the one it picked."""
+        found = self.checkpoints.latest_good() if dist.is_main() else None
+        step = dist.broadcast_object(found[1]["step"] if found is not None else None)
+        if found is None and step is not None:
+            path = self.checkpoints.path_for(step)
+            found = (path, load_checkpoint(path))
+        return found
 
     def _fit(self, resume: bool, existing) -> dict:
         cfg = self.config
         method = self.method
         self.optimizer = self.build_optimizer()
         extra: dict = {}
-        found = self.checkpoints.latest_good() if resume else None
+        found = self._latest_good() if resume else None
         if found is not None:
             path, state = found
             extra = self._restore(path, state)
@@ -294,15 +313,20 @@ class Trainer:
             self.step = 0
             self.rng = np.random.default_rng(cfg.seed)
             torch.manual_seed(cfg.seed)
+        dist.broadcast_module(self.method.model)
+        main = dist.is_main()
 
         had_logs = (self.run_dir / "metrics.jsonl").exists() or \
             (self.run_dir / "tensorboard").exists()
-        logger = RunLogger(self.run_dir,
-                           purge_step=self.step + 1 if (had_logs or self.step) else None)
-        logger.truncate_after(self.step)
+        logger = None
+        if main:
+            logger = RunLogger(self.run_dir,
+                               purge_step=self.step + 1 if (had_logs or self.step) else None)
+            logger.truncate_after(self.step)
+            self._write_config()
+        dist.barrier()  # the other ranks read the metrics only after rank 0 truncated them
         previous = [r for r in read_metrics(self.run_dir) if r["step"] <= self.step]
         last_record: dict = previous[-1] if previous else {}
-        self._write_config()
 
         # name -> [sum, count] of the values since the last log (a method may return a
         # name only on some steps)
@@ -314,7 +338,8 @@ class Trainer:
         phase, snapshot = "done", None
         self._interrupt = False
         previous_handler = self._install_sigint()
-        bar = tqdm(total=cfg.iters, initial=min(self.step, cfg.iters), disable=not cfg.progress,
+        bar = tqdm(total=cfg.iters, initial=min(self.step, cfg.iters),
+                   disable=not (cfg.progress and main),
                    desc=type(method).__name__, dynamic_ncols=True, unit="step")
 
         def save_if_new() -> Path | None:
@@ -341,9 +366,11 @@ class Trainer:
                 phase = "compute"
                 t0 = time.perf_counter()
                 loss, values = self._scalars(s, method.training_step(s, self.rng))
+                values = self._mean_over_processes(values)
                 if not math.isfinite(values["loss"]):
                     fail(s, "loss", values)
                 loss.backward()
+                dist.average_gradients(params)
                 grad_norm = self._grad_norm(params)
                 if not math.isfinite(grad_norm):
                     fail(s, "gradient norm", {**values, "grad_norm": grad_norm})
@@ -368,18 +395,22 @@ class Trainer:
                 bar.update(1)
 
                 last = s == cfg.iters
-                out_of_time = (cfg.max_minutes is not None
-                               and time.monotonic() - t_fit > 60.0 * cfg.max_minutes)
+                out_of_time = dist.any_true(cfg.max_minutes is not None and
+                                            time.monotonic() - t_fit > 60.0 * cfg.max_minutes)
+                self._interrupt = dist.any_true(self._interrupt)
                 if s % cfg.log_every == 0 or last or out_of_time:
-                    sps = method.samples_per_step * busy_steps / busy_s if busy_s > 0 else None
-                    last_record = logger.log(s, {k: t / n for k, (t, n) in sums.items()}, sps)
+                    sps = (method.samples_per_step * dist.world_size() * busy_steps / busy_s
+                           if busy_s > 0 else None)
+                    means = {k: t / n for k, (t, n) in sums.items()}
+                    last_record = (logger.log(s, means, sps) if logger is not None
+                                   else {"step": s, "samples_per_s": sps, **means})
                     sums, busy_s, busy_steps = {}, 0.0, 0
                     bar.set_postfix(loss=f"{last_record['loss']:.4g}"
                                     if last_record.get("loss") is not None else "nan",
                                     samples_per_s=f"{sps:.4g}" if sps else "-", refresh=False)
                 if s % cfg.checkpoint_every == 0 or last or out_of_time or self._interrupt:
                     save_if_new()
-                if cfg.image_every and (s % cfg.image_every == 0 or last):
+                if logger is not None and cfg.image_every and (s % cfg.image_every == 0 or last):
                     self._log_images(logger, s)
                 if self._interrupt:
                     raise KeyboardInterrupt(f"interrupted after step {s}; checkpoint saved")
@@ -406,12 +437,26 @@ class Trainer:
             bar.close()
             if previous_handler is not None:
                 signal.signal(signal.SIGINT, previous_handler)
-            logger.close()
-            try:
-                plot_losses(self.run_dir)
-            except Exception as exc:  # a plot must never hide the real outcome of the fit
-                log.warning("%s: could not plot the losses (%s)", self.run_dir, exc)
+            if logger is not None:
+                logger.close()
+                try:
+                    plot_losses(self.run_dir)
+                except Exception as exc:  # a plot must never hide the real outcome of the fit
+                    log.warning("%s: could not plot the losses (%s)", self.run_dir, exc)
+        dist.barrier()
         return last_record
+
+    @staticmethod
+    def _mean_over_processes(values: dict[str, float]) -> dict[str, float]:
+        if not dist.is_distributed():
+            return values
+        keys = sorted(values)
+        if dist.broadcast_object(keys) != keys:
+            raise ValueError(f"rank {dist.rank()}: training_step returned the scalars {keys}, "
+                             "unlike rank 0's; every process must return the same names")
+        t = torch.tensor([values[k] for k in keys], dtype=torch.float64)
+        dist.all_reduce_mean([t])
+        return dict(zip(keys, t.tolist()))
 
     def _write_config(self) -> None:
         path = self.run_dir / "trainer.json"

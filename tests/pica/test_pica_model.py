@@ -87,18 +87,6 @@ def test_smoothness_terms():
                                atol=1e-7)
 
 
-@pytest.fixture(scope="module")
-def tiny_capture(tmp_path_factory, variant_name):
-    from pica_mi.synth.capture_stage import synthesize
-    from pica_mi.synth.presets import preset
-
-    cfg = preset("pica", n_cameras=6, width=40, height=40, spp=2, frames_per_segment=2,
-                 albedo_size=64, unwrap_size=64, coarse_vertices=500,
-                 segments={"E001_neutral": {}, "E002_jaw_open": {"jawOpen": 1.0},
-                           "E003_smile": {"mouthSmile_L": 1.0, "mouthSmile_R": 1.0}})
-    return synthesize(cfg, tmp_path_factory.mktemp("pica") / "cap", progress=False)
-
-
 @pytest.mark.slow
 def test_fit_resume_eval_render(tiny_capture, tmp_path, variant_name, capsys):
     from pica_mi.cli.main import main
@@ -182,3 +170,40 @@ def test_unknown_heldout_policy_is_refused(tmp_path):
     with pytest.raises(ValueError, match="held-out policy"):
         create_run(tmp_path / "nothing", tmp_path / "run", small(), heldout_policy="best")
     assert not (tmp_path / "run").exists()
+
+
+def test_batch_gradient_is_the_mean_of_per_view_gradients(tiny_capture, variant_name):
+    """Every view of a batch renders into its own scene: Mitsuba replays the scene in the
+    backward pass, and a shared scene gave every view the last view's gradients."""
+    from pica_mi.capture import Capture
+    from pica_mi.pica.config import small
+    from pica_mi.pica.method import PiCAMethod
+    from pica_mi.train import make_splits
+
+    cap = Capture.open(tiny_capture)
+    splits = make_splits(cap.camera_ids, list(cap.segments), 1, 1, seed=0)
+    torch.manual_seed(0)
+    method = PiCAMethod(cap, splits, small())
+    views = method.data.sample(np.random.default_rng(3), 2)
+    assert views[0].camera_id != views[1].camera_id or views[0].frame is not views[1].frame
+
+    def grads(batch):
+        method.model.zero_grad(set_to_none=True)
+        out = method.decode_views(batch, None)
+        loss = 0.0
+        for b, view in enumerate(batch):
+            img = method.render_view(out["vertices"][b], out["E"][b], view.frame.pose,
+                                     cap.camera(view.camera_id), slot=b)
+            loss = loss + ((img[..., :3] - view.image) ** 2 * view.mask[..., None]).mean()
+        (loss / len(batch)).backward()
+        return {n: p.grad.clone() for n, p in method.model.named_parameters()
+                if p.grad is not None}
+
+    together = grads(views)
+    alone = [grads([v]) for v in views]
+    for name in ("pixel_decoder.net.3.weight", "pixel_decoder.uv_map",
+                 "geometry_decoder.blocks.2.conv.bias"):
+        mean = (alone[0][name] + alone[1][name]) / 2
+        assert float((alone[0][name] - alone[1][name]).norm()) > 0.1 * float(mean.norm())
+        torch.testing.assert_close(together[name], mean, rtol=1e-3,
+                                   atol=1e-3 * float(mean.abs().max()))
