@@ -82,7 +82,8 @@ def check_llvm() -> tuple[int, int, int]:
     return version
 
 
-def _gpu_present() -> bool:
+def gpu_available() -> bool:
+    """True when Dr.Jit's CUDA backend can run here (a GPU and its driver)."""
     if shutil.which("nvidia-smi") is None and not os.path.exists("/dev/nvidia0"):
         return False
     try:
@@ -100,7 +101,7 @@ def choose_variant(requested: str | None = None) -> str:
     env = os.environ.get(ENV_VARIANT)
     if env:
         return env
-    return GPU_VARIANT if _gpu_present() else DEFAULT_VARIANT
+    return GPU_VARIANT if gpu_available() else DEFAULT_VARIANT
 
 
 def set_variant(requested: str | None = None) -> str:
@@ -118,6 +119,9 @@ def set_variant(requested: str | None = None) -> str:
             f"Mitsuba variant '{variant}' is not available in this build; "
             f"choose one of {', '.join(mi.variants())}"
         )
+    if variant.startswith("cuda_") and not gpu_available():
+        raise RuntimeError(f"Mitsuba variant '{variant}' needs a CUDA GPU and driver, and Dr.Jit "
+                           f"found none; use {DEFAULT_VARIANT} (unset {ENV_VARIANT})")
     if mi.variant() != variant:
         mi.set_variant(variant)
     from pica_mi.plugins import register_all

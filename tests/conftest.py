@@ -1,5 +1,8 @@
 """Shared fixtures: the Mitsuba variant (``llvm_ad_rgb`` unless ``PICA_MI_VARIANT`` says
-otherwise), Dr.Jit state cleared after every test, and paths to the shared assets."""
+otherwise), Dr.Jit state cleared after every test, and paths to the shared assets.
+
+``PICA_MI_VARIANT=cuda_ad_rgb`` runs the suite on the GPU; without a CUDA GPU every test that
+needs the variant is skipped with that reason (the rest still runs)."""
 from __future__ import annotations
 
 import gc
@@ -20,8 +23,12 @@ def _test_variant() -> str:
 @pytest.fixture(scope="session")
 def variant_name() -> str:
     import pica_mi
+    from pica_mi.variant import gpu_available
 
-    return pica_mi.set_variant(_test_variant())
+    name = _test_variant()
+    if name.startswith("cuda_") and not gpu_available():
+        pytest.skip(f"{name} requested but no CUDA GPU is available")
+    return pica_mi.set_variant(name)
 
 
 @pytest.fixture

@@ -54,3 +54,12 @@ def test_old_llvm_is_refused_before_any_kernel(tmp_path):
     last = cli.stderr.strip().splitlines()[-1]
     assert last.startswith("pica-mi: error: Dr.Jit") and "libllvm19" in last
     assert not (tmp_path / "x").exists()
+
+
+@pytest.mark.skipif(__import__("pica_mi.variant").variant.gpu_available(),
+                    reason="a CUDA GPU is present")
+def test_cuda_variant_without_a_gpu_is_a_clear_error():
+    from pica_mi.variant import set_variant
+
+    with pytest.raises(RuntimeError, match="needs a CUDA GPU.*use llvm_ad_rgb"):
+        set_variant("cuda_ad_rgb")
