@@ -261,9 +261,12 @@ class Capture:
     def has_tracked_mesh(self, segment: str, frame: str | int) -> bool:
         return self._exists(self.mesh_path(segment, self._check_frame(segment, frame)))
 
-    def tracked_mesh(self, segment: str, frame: str | int) -> np.ndarray | None:
+    def tracked_mesh(self, segment: str, frame: str | int, check_topology: bool = False
+                     ) -> np.ndarray | None:
         """(V, 3) float32 vertices in HEAD-LOCAL coordinates (mm), or None where missing.
-        Raises CaptureError if V differs from the topology's vertex count."""
+        Raises CaptureError if V differs from the topology's vertex count; with
+        ``check_topology`` the file's faces and texture coordinates are read too (slower) and
+        must be those of :meth:`mesh_topology`."""
         f = self._check_frame(segment, frame)
         path = self.mesh_path(segment, f)
         if not self._exists(path):
@@ -274,6 +277,18 @@ class Capture:
         if verts.shape[0] != nverts:
             raise CaptureError(path, f"mesh has {verts.shape[0]} vertices, the topology "
                                      f"(from {first}) has {nverts}")
+        if check_topology and path != first:
+            faces, uvs, face_uvs, _ = self._parse_mesh_topology(path)
+            for name, mine, shared in zip(("faces", "texture coordinates", "face uv indices"),
+                                          (faces, uvs, face_uvs), self._topology):
+                if mine.shape != shared.shape:
+                    raise CaptureError(path, f"{len(mine)} {name}, the topology (from {first}) "
+                                             f"has {len(shared)}")
+                if not np.array_equal(mine, shared):
+                    k = int(np.argwhere(mine != shared)[0][0])
+                    raise CaptureError(path, f"{name} differ from the topology (from {first}), "
+                                             f"first at index {k} (0-based): "
+                                             f"{mine[k].tolist()} vs {shared[k].tolist()}")
         return verts
 
     def head_pose(self, segment: str, frame: str | int) -> np.ndarray | None:
@@ -348,15 +363,17 @@ class Capture:
 
     def validate(self, check_images: bool = False) -> list[str]:
         """Problems found, one line each (empty list: none). Without ``check_images`` only
-        presence is checked; with it every image, mask, background, texture, tracked mesh and
-        head pose is read (slow on a full capture)."""
+        presence is checked; with it every image, mask, background, texture, tracked mesh
+        (faces and uvs included, against :meth:`mesh_topology`) and head pose is read (slow on
+        a full capture)."""
         problems = list(self._extra_problems())
         for seg, frames in self.segments.items():
             for cam in self.cameras:
                 missing = [f for f in frames if not self._exists(self.image_path(seg, f, cam))]
                 if missing:
                     problems.append(f"segment {seg!r} camera {cam!r}: {len(missing)} of "
-                                    f"{len(frames)} images missing (first: {missing[0]})")
+                                    f"{len(frames)} images missing (first: "
+                                    f"{self.image_path(seg, missing[0], cam) or missing[0]})")
             no_view = [f for f in frames
                        if not any(self._exists(self.image_path(seg, f, c)) for c in self.cameras)]
             if no_view:
@@ -394,7 +411,7 @@ class Capture:
                 p = self.mask_path(seg, f, cam)
                 if self._exists(p):
                     attempt(read_mask, p, camera.size)
-            attempt(self.tracked_mesh, seg, f)
+            attempt(self.tracked_mesh, seg, f, True)
             attempt(self.head_pose, seg, f)
             p = self.texture_path(seg, f)
             if self._exists(p):

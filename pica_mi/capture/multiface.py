@@ -4,7 +4,7 @@
 Layout under the capture root (frames are 6-digit zero-padded, e.g. ``000102``)::
 
     KRT                                           cameras (format below)
-    images/<segment>/<cam>/<frame>.png            8/16-bit sRGB photos
+    images/<segment>/<cam>/<frame>.png            8/16-bit sRGB photos (or linear .exr)
     masks/<segment>/<cam>/<frame>.png             optional foreground masks
     backgrounds/<cam>.png                         optional background plates
     tracked_mesh/<segment>/<frame>.obj            HEAD-LOCAL vertices, shared topology
@@ -20,7 +20,8 @@ from the header of the camera's first image, else its background, else it is est
 ``2 * (cx + 0.5)`` x ``2 * (cy + 0.5)`` (reported by :meth:`Capture.validate`).
 
 Segments and frames are discovered from ``images/`` (from ``tracked_mesh/`` where there are
-no images). Camera folders not in KRT are an error.
+no images); a frame with both a ``.png`` and an ``.exr`` image uses the PNG. Camera folders not
+in KRT are an error.
 
 Multiface stores unwrapped textures upside down relative to UV ``v`` (its loader flips
 rows); :meth:`Capture.texture` returns them as stored.
@@ -236,19 +237,19 @@ def _parse_faces(path: Path, rows: list[str], lines: list[int], nv: int, nt: int
         ints, has_vt, per = _parse_face_tokens(path, rows, lines)
     ints = ints.reshape(len(rows), 3, per)
 
-    def resolve(idx: np.ndarray, count: int, what: str) -> np.ndarray:
+    def resolve(idx: np.ndarray, count: int, what: str, plural: str) -> np.ndarray:
         out = np.where(idx < 0, idx + count, idx - 1)
         bad = (idx == 0) | (out < 0) | (out >= count)
         if np.any(bad):
             f = int(np.argwhere(bad)[0][0])
             value = int(idx[bad][0])
             raise CaptureError(f"{path}:{lines[f]}", f"{what} index {value} out of range "
-                                                     f"(file has {count} {what}s)")
+                                                     f"(file has {count} {plural})")
         return out.astype(np.int32)
 
-    faces = resolve(ints[:, :, 0], nv, "vertex")
+    faces = resolve(ints[:, :, 0], nv, "vertex", "vertices")
     if has_vt:
-        face_uvs = resolve(ints[:, :, 1], nt, "texture coordinate")
+        face_uvs = resolve(ints[:, :, 1], nt, "texture coordinate", "texture coordinates")
     else:
         face_uvs = np.zeros((0, 3), np.int32)
     return faces, face_uvs
@@ -350,6 +351,7 @@ class MultifaceCapture(Capture):
         manifest = read_manifest(root / MANIFEST_NAME)
         known = {e["id"] for e in entries}
         self._image_index: dict[tuple[str, str], set[str]] = {}
+        self._exr_frames: dict[tuple[str, str], set[str]] = {}
         segments = self._discover_images(root, known)
         if not segments:
             segments = self._discover_meshes(root)
@@ -384,9 +386,13 @@ class MultifaceCapture(Capture):
                                   and not p.name.startswith(".")):
                 if cam_dir.name not in known:
                     raise CaptureError(cam_dir, f"camera folder {cam_dir.name!r} is not in KRT")
-                stems = {e.name[:-4] for e in os.scandir(cam_dir)
-                         if e.name.endswith(".png") and not e.name.startswith(".")}
+                names = [e.name for e in os.scandir(cam_dir) if not e.name.startswith(".")]
+                png = {n[:-4] for n in names if n.endswith(".png")}
+                exr = {n[:-4] for n in names if n.endswith(".exr")} - png
+                stems = png | exr
                 self._image_index[(seg_dir.name, cam_dir.name)] = stems
+                if exr:
+                    self._exr_frames[(seg_dir.name, cam_dir.name)] = exr
                 frames |= stems
             if frames:
                 segments[seg_dir.name] = sort_frame_ids(frames)
@@ -421,7 +427,8 @@ class MultifaceCapture(Capture):
             have = self._image_index.get((seg, cid))
             if have:
                 first = next(f for f in frames if f in have)
-                candidates.append((root / "images" / seg / cid / f"{first}.png", "image"))
+                ext = ".exr" if first in self._exr_frames.get((seg, cid), ()) else ".png"
+                candidates.append((root / "images" / seg / cid / f"{first}{ext}", "image"))
         candidates.append((root / "backgrounds" / f"{cid}.png", "background"))
         for path, source in candidates:
             if path.is_file():
@@ -432,7 +439,9 @@ class MultifaceCapture(Capture):
         return None, "estimated"
 
     def image_path(self, segment, frame, cam):
-        return self.root / "images" / segment / cam / f"{frame_id(frame)}.png"
+        f = frame_id(frame)
+        ext = ".exr" if f in self._exr_frames.get((segment, cam), ()) else ".png"
+        return self.root / "images" / segment / cam / f"{f}{ext}"
 
     def mask_path(self, segment, frame, cam):
         return self.root / "masks" / segment / cam / f"{frame_id(frame)}.png"

@@ -57,6 +57,8 @@ def _resolve(base: Path, rel: str) -> Path:
 
 def _number(value, key: str, where: str) -> float:
     try:
+        if isinstance(value, bool):
+            raise TypeError
         v = float(value)
     except (TypeError, ValueError):
         raise CaptureError(where, f"{key} must be a number, got {value!r}") from None

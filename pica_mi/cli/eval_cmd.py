@@ -11,6 +11,9 @@ def add_parser(sub) -> None:
     p.add_argument("--out", required=True, help="metrics JSON (other splits in it are kept)")
     p.add_argument("--capture", default=None, help="capture folder, if it moved")
     p.add_argument("--max-images", type=int, default=None, help="evaluate at most N views")
+    p.add_argument("--lpips", default="alex", choices=["alex", "vgg", "none"],
+                   help="LPIPS network (default alex; left out with a warning when its weights "
+                        "are not installed: pica-mi assets lpips)")
     p.add_argument("--quiet", action="store_true")
     p.set_defaults(run=run)
 
@@ -19,21 +22,44 @@ def run(args) -> int:
     from pathlib import Path
 
     import pica_mi
-    from pica_mi.metrics import write_metrics_json
+    from pica_mi.metrics import per_image_path, write_metrics_json
     from pica_mi.pica.run import evaluate, is_pica_run, open_run
     from pica_mi.train import SPLIT_NAMES
 
     if args.split not in SPLIT_NAMES:
         raise ValueError(f"unknown split '{args.split}'; choose one of {', '.join(SPLIT_NAMES)}")
+    if args.max_images is not None and args.max_images < 1:
+        raise ValueError(f"--max-images must be >= 1, got {args.max_images}")
     if not is_pica_run(args.run_dir):
         raise FileNotFoundError(f"{args.run_dir}: not a fitted run (no pica.json)")
+    out = Path(args.out)
+    for path in (out, per_image_path(out)):
+        _check_existing(path)
     pica_mi.set_variant(args.variant)
     method = open_run(args.run_dir, capture_dir=args.capture)
-    out = Path(args.out)
     grid = out.with_name(f"{out.stem}_{args.split}_grid.png")
     summary, per_image = evaluate(method, args.split, args.max_images, grid_path=grid,
-                                  progress=not args.quiet)
+                                  progress=not args.quiet,
+                                  lpips=None if args.lpips == "none" else args.lpips)
     write_metrics_json(out, {args.split: summary}, {args.split: per_image})
+    lp = f", LPIPS ({args.lpips}) {summary['lpips']:.4f}" if "lpips" in summary else ""
     print(f"{args.split}: MSE {summary['mse']:.2f}, PSNR {summary['psnr']:.2f} dB, "
-          f"SSIM {summary['ssim']:.4f} over {summary['n_images']} images -> {out}, {grid}")
+          f"SSIM {summary['ssim']:.4f}{lp} over {summary['n_images']} images -> {out}, {grid}")
     return 0
+
+
+def _check_existing(path) -> None:
+    """Refuse, before any work, a metrics file the merge could not keep (it is never
+    overwritten, and a failed eval should not leave a new grid image behind)."""
+    import json
+
+    if not path.exists():
+        return
+    try:
+        data = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, ValueError) as exc:
+        raise ValueError(f"{path}: existing metrics file is not valid JSON ({exc}); "
+                         f"not overwriting it") from None
+    if not isinstance(data, dict):
+        raise ValueError(f"{path}: existing metrics file holds a {type(data).__name__}, "
+                         f"expected an object of splits; not overwriting it")

@@ -72,23 +72,21 @@ def run_pica(args) -> int:
 def _pica_method(args, out):
     """(PiCAConfig, PiCAMethod) of a new or resumed run. Under torchrun rank 0 validates and
     writes the run folder first; the other processes then open it."""
-    import json
-
-    from pica_mi.pica.config import PiCAConfig, get_config
-    from pica_mi.pica.run import RUN_FILE, create_run, open_run
+    from pica_mi.pica.config import get_config
+    from pica_mi.pica.run import RUN_FILE, create_run, open_run, read_run_info
     from pica_mi.train import distributed as dist
 
     if not dist.is_main():
         problem = dist.broadcast_object(None)
         if problem is not None:
             raise RuntimeError(f"rank 0 could not set up the run: {problem}")
-        cfg = PiCAConfig.from_json(json.loads((out / RUN_FILE).read_text())["config"])
+        _, cfg = read_run_info(out)
         return cfg, open_run(out, capture_dir=args.capture, load_weights=False)
     try:
         if args.resume:
             if not (out / RUN_FILE).exists():
                 raise FileNotFoundError(f"{out}: no PiCA run to resume (no {RUN_FILE})")
-            cfg = PiCAConfig.from_json(json.loads((out / RUN_FILE).read_text())["config"])
+            _, cfg = read_run_info(out)
             method = open_run(out, capture_dir=args.capture, load_weights=False)
         else:
             if not args.capture:

@@ -21,7 +21,7 @@ def run(args) -> int:
     root = Path(args.path)
     corpus = root / "corpus.json"
     if corpus.exists():
-        names = json.loads(corpus.read_text())["identities"]
+        names = _corpus_identities(corpus)
         infos = {n: _describe(Capture.open(root / n), args.check) for n in names}
         if args.json:
             print(json.dumps(infos, indent=1))
@@ -37,6 +37,19 @@ def run(args) -> int:
     else:
         _print_text(info)
     return 1 if info["problems"] else 0
+
+
+def _corpus_identities(path) -> list[str]:
+    try:
+        data = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, ValueError) as exc:
+        raise ValueError(f"{path}: not valid JSON ({exc})") from None
+    names = data.get("identities") if isinstance(data, dict) else None
+    if (not isinstance(names, list) or not names
+            or not all(isinstance(n, str) and n and "/" not in n for n in names)):
+        raise ValueError(f"{path}: expected an object with a non-empty 'identities' list of "
+                         f"folder names")
+    return names
 
 
 def _describe(capture, check: bool) -> dict:

@@ -163,7 +163,7 @@ def run_capture(args) -> int:
     if frame not in frames:
         raise CaptureError(cap.root, f"segment {segment} has no frame {frame!r}")
     topology = cap.mesh_topology()
-    verts = cap.tracked_mesh(segment, frame)
+    verts = cap.tracked_mesh(segment, frame, check_topology=True)
     texture = cap.texture(segment, frame)
     if topology is None or verts is None or texture is None:
         raise CaptureError(cap.root, f"{segment}/{frame} needs a tracked mesh and an unwrapped "

@@ -14,11 +14,9 @@ from __future__ import annotations
 
 from pathlib import Path
 
-import numpy as np
-
 from .coarse import CoarseMapping, coarse_mesh
 from .ict import import_ict_folder, load_ict_npz
-from .model import REQUIRED_LANDMARKS, HeadModel
+from .model import REQUIRED_LANDMARKS, HeadModel, open_npz
 from .procedural import procedural_head
 
 __all__ = [
@@ -44,7 +42,7 @@ def load_head(spec: str | Path) -> HeadModel:
         raise FileNotFoundError(f"head spec {s!r}: not 'procedural[:N]' and no such file/folder")
     if path.suffix.lower() != ".npz":
         raise ValueError(f"head spec {s!r}: expected an .npz file, a folder or 'procedural'")
-    with np.load(path, allow_pickle=False) as d:
+    with open_npz(path) as d:
         keys = set(d.files)
     if "pica_mi_head_format" in keys:
         return HeadModel.load_npz(path)

@@ -53,7 +53,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .model import HeadModel
+from .model import NPZ_READ_ERRORS, HeadModel, _first_line, open_npz
 from .obj import read_obj, read_obj_vertices
 
 __all__ = ["load_ict_npz", "import_ict_folder", "pack_udim_uvs", "ICT_PARTS",
@@ -303,6 +303,10 @@ def _read_json(path: Path) -> dict | None:
 
 
 # ---------------------------------------------------------------------------- public
+_ICT_NPZ_KEYS = ("vertices", "faces", "uvs", "face_uvs", "expression_names", "expression_deltas",
+                 "identity_names", "identity_deltas", "part_names", "part_vertex_ranges")
+
+
 def load_ict_npz(path_or_dir: str | Path, landmarks: str = "auto",
                  vertex_indices: str | Path | None = None) -> HeadModel:
     """ICT-FaceKit from the compact npz (a file, or a folder holding ``ict_facekit.npz``).
@@ -316,27 +320,30 @@ def load_ict_npz(path_or_dir: str | Path, landmarks: str = "auto",
         path = path / "ict_facekit.npz"
     if not path.is_file():
         raise FileNotFoundError(f"ICT-FaceKit npz not found: {path}")
-    with np.load(path, allow_pickle=False) as d:
-        missing = [k for k in ("vertices", "faces", "uvs", "face_uvs", "expression_names",
-                               "expression_deltas", "identity_names", "identity_deltas")
-                   if k not in d.files]
+    with open_npz(path) as d:
+        missing = [k for k in _ICT_NPZ_KEYS[:8] if k not in d.files]
         if missing:
             raise ValueError(f"{path} is not an ICT-FaceKit npz: missing keys {missing}")
         units = str(d["units"]) if "units" in d.files else "cm"
         if units != "cm":
             raise ValueError(f"{path}: expected units 'cm', got {units!r}")
-        nv = d["vertices"].shape[0]
-        if "part_names" in d.files and "part_vertex_ranges" in d.files:
-            parts = {str(n): np.arange(a, b) for n, (a, b)
-                     in zip(d["part_names"], d["part_vertex_ranges"])}
-        else:
-            parts = _ict_parts(nv)
-        info = _read_json(Path(vertex_indices) if vertex_indices else
-                          path.parent / "vertex_indices.json")
-        return _build("ict", d["vertices"], d["faces"].astype(np.int32), d["uvs"],
-                      d["face_uvs"].astype(np.int32), [str(n) for n in d["identity_names"]],
-                      d["identity_deltas"], [str(n) for n in d["expression_names"]],
-                      d["expression_deltas"], parts, info, landmarks)
+        try:
+            arrays = {k: d[k] for k in _ICT_NPZ_KEYS if k in d.files}
+        except NPZ_READ_ERRORS as exc:
+            raise ValueError(f"{path}: cannot read the ICT-FaceKit npz ({_first_line(exc)})"
+                             ) from None
+    nv = arrays["vertices"].shape[0]
+    if "part_names" in arrays and "part_vertex_ranges" in arrays:
+        parts = {str(n): np.arange(a, b) for n, (a, b)
+                 in zip(arrays["part_names"], arrays["part_vertex_ranges"])}
+    else:
+        parts = _ict_parts(nv)
+    info = _read_json(Path(vertex_indices) if vertex_indices else
+                      path.parent / "vertex_indices.json")
+    return _build("ict", arrays["vertices"], arrays["faces"].astype(np.int32), arrays["uvs"],
+                  arrays["face_uvs"].astype(np.int32), [str(n) for n in arrays["identity_names"]],
+                  arrays["identity_deltas"], [str(n) for n in arrays["expression_names"]],
+                  arrays["expression_deltas"], parts, info, landmarks)
 
 
 def _obj_stem(p: Path) -> str | None:

@@ -29,16 +29,25 @@ key                      shape, dtype        meaning
 """
 from __future__ import annotations
 
+import zipfile
+import zlib
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
-__all__ = ["HeadModel", "REQUIRED_LANDMARKS", "FORMAT_KEY", "FORMAT_VERSION"]
+__all__ = ["HeadModel", "REQUIRED_LANDMARKS", "FORMAT_KEY", "FORMAT_VERSION", "open_npz"]
 
 FORMAT_KEY = "pica_mi_head_format"
 FORMAT_VERSION = 1
+NPZ_KEYS = ("name", "units", "vertices", "faces", "uvs", "face_uvs", "identity_names",
+            "identity_deltas", "expression_names", "expression_deltas", "part_names",
+            "part_offsets", "part_indices", "landmark_names", "landmark_indices")
+#: What reading a member of a damaged npz (or building a model from odd arrays) raises.
+NPZ_READ_ERRORS = (OSError, ValueError, TypeError, IndexError, KeyError, EOFError,
+                   zipfile.BadZipFile, zlib.error)
+
 
 REQUIRED_LANDMARKS = (
     "eye_L", "eye_R", "nose_tip", "mouth_center", "mouth_corner_L", "mouth_corner_R",
@@ -266,30 +275,45 @@ class HeadModel:
 
     @classmethod
     def load_npz(cls, path: str | Path) -> HeadModel:
-        """Read a file written by :meth:`save_npz` (validated)."""
-        with np.load(Path(path), allow_pickle=False) as d:
+        """Read a file written by :meth:`save_npz` (validated). Every problem (missing file or
+        keys, a damaged archive, an invalid model) raises an error naming ``path``."""
+        with open_npz(path) as d:
             if FORMAT_KEY not in d.files:
                 raise ValueError(f"{path} is not a pica_mi head npz (no {FORMAT_KEY!r} key)")
-            if int(d[FORMAT_KEY]) > FORMAT_VERSION:
-                raise ValueError(f"{path}: head format {int(d[FORMAT_KEY])} is newer than "
-                                 f"{FORMAT_VERSION}")
-            off = d["part_offsets"]
-            idx = d["part_indices"]
-            parts = {str(n): idx[off[i]:off[i + 1]].astype(np.int64)
-                     for i, n in enumerate(d["part_names"])}
-            landmarks = {str(n): int(i) for n, i in zip(d["landmark_names"], d["landmark_indices"])}
-            ident = d["identity_deltas"]
-            expr = d["expression_deltas"]
-            nv = d["vertices"].shape[0]
-            head = cls(
-                name=str(d["name"]), vertices=d["vertices"], faces=d["faces"], uvs=d["uvs"],
-                face_uvs=d["face_uvs"], identity_names=[str(n) for n in d["identity_names"]],
-                identity_deltas=ident.reshape(-1, nv, 3) if ident.size == 0 else ident,
-                expression_names=[str(n) for n in d["expression_names"]],
-                expression_deltas=expr.reshape(-1, nv, 3) if expr.size == 0 else expr,
-                parts=parts, landmarks=landmarks, units=str(d["units"]),
-            )
-        return head.validate()
+            missing = [k for k in NPZ_KEYS if k not in d.files]
+            if missing:
+                raise ValueError(f"{path}: pica_mi head npz lacks keys {missing}")
+            try:
+                version = int(d[FORMAT_KEY])
+                head = cls._from_npz(d) if version <= FORMAT_VERSION else None
+            except NPZ_READ_ERRORS as exc:
+                raise ValueError(f"{path}: cannot read the head npz ({_first_line(exc)})"
+                                 ) from None
+        if head is None:
+            raise ValueError(f"{path}: head format {version} is newer than {FORMAT_VERSION}")
+        try:
+            return head.validate()
+        except ValueError as exc:
+            raise ValueError(f"{path}: {exc}") from None
+
+    @classmethod
+    def _from_npz(cls, d) -> HeadModel:
+        off = d["part_offsets"]
+        idx = d["part_indices"]
+        parts = {str(n): idx[off[i]:off[i + 1]].astype(np.int64)
+                 for i, n in enumerate(d["part_names"])}
+        landmarks = {str(n): int(i) for n, i in zip(d["landmark_names"], d["landmark_indices"])}
+        ident = d["identity_deltas"]
+        expr = d["expression_deltas"]
+        nv = d["vertices"].shape[0]
+        return cls(
+            name=str(d["name"]), vertices=d["vertices"], faces=d["faces"], uvs=d["uvs"],
+            face_uvs=d["face_uvs"], identity_names=[str(n) for n in d["identity_names"]],
+            identity_deltas=ident.reshape(-1, nv, 3) if ident.size == 0 else ident,
+            expression_names=[str(n) for n in d["expression_names"]],
+            expression_deltas=expr.reshape(-1, nv, 3) if expr.size == 0 else expr,
+            parts=parts, landmarks=landmarks, units=str(d["units"]),
+        )
 
     def summary(self) -> str:
         """One line: name, counts, units."""
@@ -305,3 +329,29 @@ def _index(names: list[str], name: str, kind: str, model: str) -> int:
     except ValueError:
         raise KeyError(f"unknown {kind} {name!r} for model {model!r}; valid names: "
                        f"{names}") from None
+
+
+def _first_line(exc: BaseException) -> str:
+    text = str(exc).strip().splitlines()
+    return f"{type(exc).__name__}: {text[0]}" if text else type(exc).__name__
+
+
+def open_npz(path: str | Path) -> np.lib.npyio.NpzFile:
+    """``np.load(path, allow_pickle=False)`` of an ``.npz`` archive (use it as a context
+    manager); FileNotFoundError / ValueError naming the file when it is missing, not a zip
+    archive, truncated or corrupt."""
+    path = Path(path)
+    try:
+        with open(path, "rb") as fh:
+            magic = fh.read(4)
+    except FileNotFoundError:
+        raise FileNotFoundError(f"{path}: file not found") from None
+    except OSError as exc:
+        raise ValueError(f"{path}: cannot read ({_first_line(exc)})") from None
+    if magic not in (b"PK\x03\x04", b"PK\x05\x06"):
+        raise ValueError(f"{path}: not an npz archive (no zip signature)")
+    try:
+        return np.load(path, allow_pickle=False)
+    except (OSError, ValueError, EOFError, zipfile.BadZipFile) as exc:
+        raise ValueError(f"{path}: truncated or corrupt npz archive ({_first_line(exc)})"
+                         ) from None

@@ -23,6 +23,12 @@ written out here so that its constants are explicit:
   the same numbers), then averaged over pixels and channels.
 
 The tests compare against scikit-image on random and structured images of several sizes.
+
+LPIPS (:func:`lpips_255`, and ``image_metrics(..., lpips="alex")``) is computed on the same
+8-bit sRGB images, divided by 255, with the network of :mod:`pica_mi.metrics.lpips` (its
+weights must have been converted once by ``pica-mi assets lpips``). With a mask, ``pred``
+is composited over ``gt`` outside the foreground, as for SSIM, and the whole image is
+compared, since LPIPS's features see a neighbourhood of every pixel.
 """
 from __future__ import annotations
 
@@ -33,7 +39,7 @@ import numpy as np
 from pica_mi.capture.images import linear_to_srgb
 
 __all__ = ["SSIM_WIN", "SSIM_K1", "SSIM_K2", "to_255", "mse_255", "psnr_from_mse",
-           "ssim_255", "image_metrics"]
+           "ssim_255", "lpips_255", "image_metrics"]
 
 SSIM_WIN = 7        #: side of the square uniform SSIM window (pixels)
 SSIM_K1 = 0.01      #: SSIM luminance constant, C1 = (K1 * data_range)**2
@@ -217,10 +223,53 @@ def ssim_255(pred, gt, mask=None) -> float:
     return _ssim(p255, g255, fg)
 
 
+# ---------------------------------------------------------------------------- LPIPS
+def _lpips_model(lpips, cache=None):
+    """An :class:`pica_mi.metrics.lpips.LPIPS` from a network name or an instance."""
+    from pica_mi.metrics.lpips import LPIPS
+
+    return lpips if isinstance(lpips, LPIPS) else LPIPS(lpips, cache=cache)
+
+
+def _lpips(p255: np.ndarray, g255: np.ndarray, fg: np.ndarray | None, model) -> float:
+    import torch
+
+    if fg is not None:
+        p255 = np.where(fg[:, :, None], p255, g255)
+
+    def nchw(a255):                                 # (H, W, 3) 0..255 -> (1, 3, H, W) [0, 1]
+        return torch.from_numpy((a255 / 255.0).astype(np.float32)).permute(2, 0, 1)[None]
+
+    with torch.no_grad():
+        return float(model(nchw(g255), nchw(p255))[0])
+
+
+def lpips_255(pred, gt, mask=None, net="alex", cache=None) -> float:
+    """LPIPS distance of the 8-bit sRGB images (lower is more similar; 0 when equal).
+
+    ``pred``, ``gt``: LINEAR RGB (H, W, 3) in [0, 1], converted with :func:`to_255` and
+    divided by 255; ``net``: ``"alex"``, ``"vgg"`` or a :class:`pica_mi.metrics.lpips.LPIPS`
+    (reuse one across calls); ``cache``: the weights folder (see
+    :func:`pica_mi.metrics.lpips.default_lpips_cache`). With ``mask``, ``pred`` is
+    composited over ``gt`` outside the foreground (mask > 0.5). Raises
+    :class:`pica_mi.metrics.lpips.LPIPSWeightsMissing` if the weights were never converted.
+    """
+    model = _lpips_model(net, cache)
+    p255, g255, fg = _prepare(pred, gt, mask)
+    return _lpips(p255, g255, fg, model)
+
+
 # ---------------------------------------------------------------------------- all together
-def image_metrics(pred, gt, mask=None) -> dict:
+def image_metrics(pred, gt, mask=None, lpips=None) -> dict:
     """``{"mse": ..., "psnr": ..., "ssim": ...}`` (floats) for one image pair; see
-    :func:`mse_255`, :func:`psnr_from_mse` and :func:`ssim_255` for the definitions."""
+    :func:`mse_255`, :func:`psnr_from_mse` and :func:`ssim_255` for the definitions.
+
+    ``lpips="alex"`` / ``"vgg"`` / an LPIPS instance adds ``"lpips"`` (:func:`lpips_255`;
+    LPIPSWeightsMissing if its weights are not in the default cache)."""
+    model = None if lpips is None else _lpips_model(lpips)
     p255, g255, fg = _prepare(pred, gt, mask)
     mse = _mse(p255, g255, fg)
-    return {"mse": mse, "psnr": psnr_from_mse(mse), "ssim": _ssim(p255, g255, fg)}
+    out = {"mse": mse, "psnr": psnr_from_mse(mse), "ssim": _ssim(p255, g255, fg)}
+    if model is not None:
+        out["lpips"] = _lpips(p255, g255, fg, model)
+    return out

@@ -12,6 +12,7 @@ Images are LINEAR RGB ``(H, W, 3)`` in [0, 1] throughout, as in :mod:`.image_met
 from __future__ import annotations
 
 import json
+import logging
 import math
 import os
 from contextlib import contextmanager
@@ -22,6 +23,8 @@ import numpy as np
 
 from pica_mi.capture.images import atomic_path, atomic_write_text, srgb_to_linear
 from pica_mi.metrics.image_metrics import SSIM_WIN, _mse, _prepare, _ssim, psnr_from_mse, to_255
+
+log = logging.getLogger("pica_mi.metrics")
 
 __all__ = ["MetricsAccumulator", "write_metrics_json", "read_metrics_json", "per_image_path",
            "markdown_table",
@@ -40,12 +43,36 @@ class MetricsAccumulator:
 
     ``add(name, pred, gt, mask=None, **extra)`` computes ``mse``, ``psnr`` and ``ssim``
     (:func:`~pica_mi.metrics.image_metrics.image_metrics`) and stores them with ``name`` and
-    any ``extra`` values (e.g. ``lpips=0.12``, ``camera="400029"``). Names must be unique.
+    any ``extra`` values (e.g. ``camera="400029"``). Names must be unique.
+
+    With ``lpips="alex"`` (or ``"vgg"``, or an :class:`~pica_mi.metrics.lpips.LPIPS`) every
+    ``add`` also computes ``lpips`` on the same 8-bit sRGB images (``pred`` composited over
+    ``gt`` outside the mask). When that network's weights are not in the cache
+    (``lpips_cache``) the accumulator works without it: records and summary lack ``lpips`` and
+    a warning is logged once; ``require_lpips=True`` raises ``LPIPSWeightsMissing`` instead.
     """
 
-    def __init__(self) -> None:
+    def __init__(self, lpips=None, *, require_lpips: bool = False, lpips_cache=None) -> None:
         self._records: list[dict] = []
         self._names: set[str] = set()
+        self._warned_small = False
+        self.lpips_model = None
+        if lpips is None:
+            if require_lpips:
+                raise ValueError("require_lpips=True needs lpips='alex' or 'vgg' "
+                                 "(or an LPIPS instance)")
+            return
+        from pica_mi.metrics.lpips import LPIPS, LPIPSWeightsMissing, warn_missing_once
+
+        if isinstance(lpips, LPIPS):
+            self.lpips_model = lpips
+            return
+        try:
+            self.lpips_model = LPIPS(lpips, cache=lpips_cache)
+        except LPIPSWeightsMissing as exc:
+            if require_lpips:
+                raise
+            warn_missing_once(exc)
 
     def __len__(self) -> int:
         return len(self._records)
@@ -55,10 +82,23 @@ class MetricsAccumulator:
         name = str(name)
         if name in self._names:
             raise ValueError(f"image name {name!r} was already added to this accumulator")
-        clash = set(extra) & {"name", *_METRIC_KEYS}
+        computed = {"name", *_METRIC_KEYS} | ({"lpips"} if self.lpips_model else set())
+        clash = set(extra) & computed
         if clash:
             raise ValueError(f"extra keys {sorted(clash)} would overwrite computed fields")
         p255, g255, fg = _prepare(pred, gt, mask)
+        if self.lpips_model is not None:
+            from pica_mi.metrics.image_metrics import _lpips
+            from pica_mi.metrics.lpips import min_image_side
+
+            side = min_image_side(self.lpips_model.net)
+            if min(p255.shape[:2]) >= side:
+                extra = {"lpips": _lpips(p255, g255, fg, self.lpips_model), **extra}
+            elif not self._warned_small:
+                self._warned_small = True
+                log.warning("%s: %d x %d pixels is below LPIPS-%s's minimum of %d; LPIPS is "
+                            "left out for such images", name, p255.shape[1], p255.shape[0],
+                            self.lpips_model.net, side)
         mse = _mse(p255, g255, fg)
         rec = {"name": name, "mse": mse, "psnr": psnr_from_mse(mse),
                "ssim": _ssim(p255, g255, fg)}

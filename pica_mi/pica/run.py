@@ -46,13 +46,44 @@ def create_run(capture_dir, run_dir, cfg: PiCAConfig, seed: int = 0,
                          min(cfg.n_heldout_segments, max(len(segments) - 1, 0)), seed,
                          camera_positions=None if heldout_policy == "random" else
                          {c: cam.center for c, cam in capture.cameras.items()})
+    torch.manual_seed(seed)
+    method = PiCAMethod(capture, splits, cfg)  # reads every training frame: fail before writing
     run_dir.mkdir(parents=True, exist_ok=True)
     splits.save(run_dir / "splits.json")
     atomic_write_text(run_dir / RUN_FILE, json.dumps({
         "method": "pica", "capture": str(Path(capture_dir).resolve()), "seed": seed,
         "config": cfg.to_json()}, indent=1))
-    torch.manual_seed(seed)
-    return PiCAMethod(capture, splits, cfg)
+    return method
+
+
+def read_run_info(run_dir) -> tuple[dict, PiCAConfig]:
+    """``RUN/pica.json`` and the :class:`PiCAConfig` in it; ValueError naming the file when
+    it is not valid JSON or lacks / garbles the configuration."""
+    path = Path(run_dir) / RUN_FILE
+    try:
+        info = json.loads(path.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise FileNotFoundError(f"{Path(run_dir)}: not a PiCA run (no {RUN_FILE})") from None
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise ValueError(f"{path}: not valid JSON ({exc})") from None
+    if not isinstance(info, dict) or not isinstance(info.get("config"), dict):
+        raise ValueError(f"{path}: expected a JSON object with a 'config' object")
+    try:
+        cfg = PiCAConfig.from_json(info["config"])
+    except (KeyError, TypeError, ValueError, AttributeError) as exc:
+        problem = f"missing key {exc}" if isinstance(exc, KeyError) else str(exc)
+        raise ValueError(f"{path}: invalid PiCA configuration ({problem})") from None
+    return info, cfg
+
+
+def _check_splits(splits: Splits, capture, path: Path) -> None:
+    for what, names, known in (("camera", splits.train_cameras + splits.heldout_cameras,
+                                capture.cameras),
+                               ("segment", splits.train_segments + splits.heldout_segments,
+                                capture.segments)):
+        unknown = [n for n in names if n not in known]
+        if unknown:
+            raise ValueError(f"{path}: {what}(s) {unknown[:5]} not in capture {capture.root}")
 
 
 def open_run(run_dir, capture_dir=None, load_weights: bool = True) -> PiCAMethod:
@@ -61,10 +92,12 @@ def open_run(run_dir, capture_dir=None, load_weights: bool = True) -> PiCAMethod
     run_dir = Path(run_dir)
     if not is_pica_run(run_dir):
         raise FileNotFoundError(f"{run_dir}: not a PiCA run (no {RUN_FILE})")
-    info = json.loads((run_dir / RUN_FILE).read_text())
-    cfg = PiCAConfig.from_json(info["config"])
+    info, cfg = read_run_info(run_dir)
+    if not capture_dir and not isinstance(info.get("capture"), str):
+        raise ValueError(f"{run_dir / RUN_FILE}: no 'capture' path (give --capture)")
     capture = Capture.open(capture_dir or info["capture"])
     splits = Splits.load(run_dir / "splits.json")
+    _check_splits(splits, capture, run_dir / "splits.json")
     torch.manual_seed(info.get("seed", 0))
     method = PiCAMethod(capture, splits, cfg)
     if load_weights:
@@ -78,9 +111,11 @@ def open_run(run_dir, capture_dir=None, load_weights: bool = True) -> PiCAMethod
 
 
 def evaluate(method: PiCAMethod, split: str, max_images: int | None = None,
-             grid_path=None, progress: bool = True) -> tuple[dict, list]:
-    """Metrics of ``split`` (MSE on 0-255 images over the foreground, PSNR, SSIM) and the
-    per-image list; writes an image grid of a few views when ``grid_path`` is given."""
+             grid_path=None, progress: bool = True, lpips: str | None = "alex"
+             ) -> tuple[dict, list]:
+    """Metrics of ``split`` (MSE on 0-255 images over the foreground, PSNR, SSIM, and LPIPS
+    with the ``lpips`` network when its weights are installed) and the per-image list; writes
+    an image grid of a few views when ``grid_path`` is given."""
     from tqdm.auto import tqdm
 
     from pica_mi.metrics import MetricsAccumulator, image_grid
@@ -91,7 +126,7 @@ def evaluate(method: PiCAMethod, split: str, max_images: int | None = None,
     if max_images and len(views) > max_images:
         step = len(views) / max_images
         views = [views[int(k * step)] for k in range(max_images)]
-    acc = MetricsAccumulator()
+    acc = MetricsAccumulator(lpips=lpips)
     rows, labels, masks = [], [], []
     pick = {int(k * len(views) / 4) for k in range(4)}
     for k, (s, f, c) in enumerate(tqdm(views, desc=f"eval {split}", disable=not progress)):

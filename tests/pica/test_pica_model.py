@@ -113,6 +113,10 @@ def test_fit_resume_eval_render(tiny_capture, tmp_path, variant_name, capsys):
     for split in ("heldout-cameras", "heldout-expressions"):
         assert set(m[split]) >= {"mse", "psnr", "ssim", "n_images"} and m[split]["n_images"] > 0
         assert 0 < m[split]["mse"] < 255 ** 2 and m[split]["psnr"] > 5
+    from pica_mi.metrics import default_lpips_cache
+
+    if (default_lpips_cache() / "alex.safetensors").exists():  # installed by scripts/setup.sh
+        assert all(0 < m[split]["lpips"] < 1 for split in m)
     assert (tmp_path / "metrics_heldout-cameras_grid.png").stat().st_size > 1000
 
     out = tmp_path / "render"
