@@ -10,6 +10,7 @@ import argparse
 import time
 
 import numpy as np
+from _result import write_result
 
 
 def main() -> None:
@@ -17,6 +18,7 @@ def main() -> None:
     ap.add_argument("--size", type=int, default=256)
     ap.add_argument("--repeats", type=int, default=10)
     ap.add_argument("--config", default="paper")
+    ap.add_argument("--json", default=None, help="also write the result here")
     args = ap.parse_args()
 
     import torch
@@ -83,6 +85,10 @@ def main() -> None:
                     ("rasterize", min(raster, render)), ("shade (pixel decoder)", shade)):
         print(f"  {name:24s} {t:7.2f} ms  {100 * t / total:5.1f}%")
     print(f"  {'total':24s} {total:7.2f} ms per frame ({1000 / total:.1f} frames/s)")
+    write_result(args.json, "pica_frame", f"PiCA frame, forward, {args.size}x{args.size} "
+                 f"({args.config} decoders)", total, variant=variant,
+                 shares={"decode": decode / total, "mesh": mesh / total,
+                         "rasterize": min(raster, render) / total, "shade": shade / total})
 
 
 def renderer_faces(head):

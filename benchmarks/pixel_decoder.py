@@ -10,12 +10,14 @@ import argparse
 import time
 
 import numpy as np
+from _result import write_result
 
 
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--points", type=int, default=1_000_000)
     ap.add_argument("--repeats", type=int, default=5)
+    ap.add_argument("--json", default=None, help="also write the result here")
     args = ap.parse_args()
 
     import torch
@@ -89,6 +91,8 @@ def main() -> None:
     print(f"  Dr.Jit  {td * 1000:8.1f} ms")
     print(f"  PyTorch {tt * 1000:8.1f} ms")
     print(f"  ratio (PyTorch / Dr.Jit): {tt / td:.1f}x")
+    write_result(args.json, "pixel_decoder", f"PiCA pixel decoder fwd+bwd, {n} points "
+                 "(Dr.Jit vs PyTorch)", td * 1000, tt * 1000, target=">= 10x", variant=variant)
 
 
 if __name__ == "__main__":

@@ -10,12 +10,16 @@ import tempfile
 import time
 from pathlib import Path
 
+from _result import write_result
+
 
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--out", default=None)
     ap.add_argument("--cameras", type=int, default=None)
     ap.add_argument("--size", type=int, default=None)
+    ap.add_argument("--frames", type=int, default=None, help="frames per segment")
+    ap.add_argument("--json", default=None, help="also write the result here")
     args = ap.parse_args()
 
     import pica_mi
@@ -23,7 +27,8 @@ def main() -> None:
     from pica_mi.synth.presets import preset
 
     variant = pica_mi.set_variant()
-    cfg = preset("pica", n_cameras=args.cameras, width=args.size, height=args.size)
+    cfg = preset("pica", n_cameras=args.cameras, width=args.size, height=args.size,
+                 frames_per_segment=args.frames)
     out = Path(args.out or tempfile.mkdtemp(prefix="pica-mi-synth-")) / "capture"
     t0 = time.perf_counter()
     synthesize(cfg, out, progress=True)
@@ -31,6 +36,8 @@ def main() -> None:
     n_img = cfg.n_cameras * len(cfg.segments) * cfg.frames_per_segment
     print(f"variant {variant}: {n_img} images of {cfg.width}x{cfg.height} at {cfg.spp} spp "
           f"in {dt:.1f} s ({1000 * dt / n_img:.1f} ms per image, everything included)")
+    write_result(args.json, "synth_default", f"pica-mi synth, {n_img} images of "
+                 f"{cfg.width}x{cfg.height} at {cfg.spp} spp", dt, unit="s", variant=variant)
 
 
 if __name__ == "__main__":
