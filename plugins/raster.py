@@ -43,6 +43,13 @@ class RasterIntegrator(mi.ad.integrators.common.ADIntegrator):
        - |bool|
        - Trace exactly through pixel centres (Default: true). When false, the sensor's
          sampler jitters the sample inside the pixel and buffers are averaged.
+     * - subpixels
+       - |int|
+       - With ``pixel_center``: trace a k x k grid of rays at the centres of the pixel's
+         sub-cells and average them inside the kernel (Default: 1, the pixel centre). RGB and
+         the buffers are box-filtered (misses count as 0, so RGB is premultiplied) and
+         ``mask`` is the fractional coverage, while alpha is 1 where any sub-ray hit.
+         Deterministic, unlike splatting several samples per pixel into the film.
      * - shade
        - |bool|
        - Evaluate the attached shader for the RGB channels (Default: true)
@@ -65,7 +72,12 @@ class RasterIntegrator(mi.ad.integrators.common.ADIntegrator):
             )
         self.buffers = [n for n in BUFFER_CHANNELS if n in self.buffers]
         self.pixel_center = props.get("pixel_center", True)
+        self.subpixels = int(props.get("subpixels", 1))
+        if self.subpixels < 1 or (self.subpixels > 1 and not self.pixel_center):
+            raise ValueError(f"pica_raster: subpixels must be >= 1 and needs pixel_center, got "
+                             f"subpixels={self.subpixels}, pixel_center={self.pixel_center}")
         self.shade = props.get("shade", True)
+        self._subrays = None
 
     def aov_names(self):
         suffixes = {1: [""], 2: [".u", ".v"], 3: [".x", ".y", ".z"]}
@@ -89,17 +101,41 @@ class RasterIntegrator(mi.ad.integrators.common.ADIntegrator):
         # consume the sampler's dimensions as the base class would, keeping seeds comparable
         sampler.next_2d()
         scale = dr.rcp(mi.ScalarVector2f(film.size()))
+        k = self.subpixels
+        offsets = [mi.Vector2f(0.0)] if k == 1 else [
+            mi.Vector2f((i + 0.5) / k - 0.5, (j + 0.5) / k - 0.5)
+            for j in range(k) for i in range(k)]
+        rays = []
         with dr.resume_grad():
-            ray, weight = sensor.sample_ray_differential(
-                time=sensor.shutter_open(),
-                sample1=0.0,
-                sample2=pos_f * scale,
-                sample3=mi.Vector2f(0.5),
-            )
+            for off in offsets:
+                rays.append(sensor.sample_ray_differential(
+                    time=sensor.shutter_open(),
+                    sample1=0.0,
+                    sample2=(pos_f + off) * scale,
+                    sample3=mi.Vector2f(0.5),
+                ))
+        # sample() runs right after this in the same render and traces every sub-ray
+        self._subrays = [r for r, _ in rays] if k > 1 else None
+        ray, weight = rays[0]
         return ray, weight, mi.Vector2f(pos)
 
     def sample(self, mode, scene, sampler, ray, depth=None, δL=None, δaovs=None,
                state_in=None, active=True, **kwargs):
+        subrays, self._subrays = self._subrays, None
+        if subrays is None:
+            return self._sample_one(scene, ray, active)
+        L, hit, aovs = None, None, None
+        w = 1.0 / len(subrays)
+        for sub in subrays:
+            L_k, hit_k, aovs_k, _ = self._sample_one(scene, sub, active)
+            if L is None:
+                L, hit, aovs = L_k * w, hit_k, [a * w for a in aovs_k]
+            else:
+                L, hit = L + L_k * w, hit | hit_k
+                aovs = [a + b * w for a, b in zip(aovs, aovs_k)]
+        return L, hit, aovs, None
+
+    def _sample_one(self, scene, ray, active):
         active = mi.Bool(active)
         si = scene.ray_intersect(ray, ray_flags=mi.RayFlags.All, coherent=True, active=active)
         hit = active & si.is_valid()
@@ -148,7 +184,8 @@ class RasterIntegrator(mi.ad.integrators.common.ADIntegrator):
         return super().prepare(sensor, seed, spp, aovs)
 
     def to_string(self):
-        return f"RasterIntegrator[buffers={self.buffers}, pixel_center={self.pixel_center}]"
+        return (f"RasterIntegrator[buffers={self.buffers}, pixel_center={self.pixel_center}, "
+                f"subpixels={self.subpixels}]")
 
 
 mi.register_integrator("pica_raster", lambda props: RasterIntegrator(props))

@@ -24,6 +24,11 @@ def add_parser(sub) -> None:
     pica.add_argument("--heldout-policy", default="random", choices=["random", "spread"],
                       help="random (default) or spread: farthest-point cameras over the rig, "
                            "its extreme views")
+    pica.add_argument("--render-subpixels", type=int, default=None,
+                      help="k: trace k x k rays per pixel, box-filtered (small config: 2)")
+    pica.add_argument("--background", default=None, choices=["auto", "capture", "black"],
+                      help="what the avatar is composited over: the capture's background plates "
+                           "(auto: when it has them, the default) or black")
     pica.add_argument("--max-minutes", type=float, default=None,
                       help="stop (with a checkpoint) after this long")
     pica.add_argument("--checkpoint-every", type=int, default=250)
@@ -101,6 +106,11 @@ def _pica_method(args, out):
                 cfg.lr = args.lr
             if args.iters:
                 cfg.iters = args.iters
+            if args.render_subpixels is not None:
+                cfg.render_subpixels = args.render_subpixels
+            if args.background is not None:
+                cfg.background = args.background
+            cfg.__post_init__()
             if args.heldout_cameras is not None:
                 cfg.n_heldout_cameras = args.heldout_cameras
             if args.heldout_segments is not None:

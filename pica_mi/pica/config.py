@@ -45,6 +45,20 @@ class PiCAConfig:
     iters: int = 200000
     n_heldout_cameras: int = 4
     n_heldout_segments: int = 1
+    #: k: the raster path traces a k x k grid of rays per pixel and box-filters them
+    #: (antialiased edges, fractional coverage); 1 traces the pixel centre only
+    render_subpixels: int = 1
+    #: what the rendered avatar is composited over before it is compared with a capture
+    #: image: "capture" (each camera's background plate), "black", or "auto" (the plates when
+    #: the capture has one for every camera, else black)
+    background: str = "auto"
+
+    def __post_init__(self):
+        if self.background not in ("auto", "black", "capture"):
+            raise ValueError(f"PiCA background must be 'auto', 'black' or 'capture', got "
+                             f"{self.background!r}")
+        if int(self.render_subpixels) < 1:
+            raise ValueError(f"PiCA render_subpixels must be >= 1, got {self.render_subpixels}")
 
     def to_json(self) -> dict:
         return asdict(self)
@@ -57,7 +71,8 @@ class PiCAConfig:
         m = {k: tuple(v) if isinstance(v, list) else v for k, v in m.items()}
         return cls(name=d["name"], model=PiCAModelConfig(**m), loss=PiCALossConfig(**d["loss"]),
                    **{k: d[k] for k in ("batch_size", "lr", "lr_final", "map_lr_multiplier",
-                                        "iters", "n_heldout_cameras", "n_heldout_segments")
+                                        "iters", "n_heldout_cameras", "n_heldout_segments",
+                                        "render_subpixels", "background")
                       if k in d})
 
 
@@ -74,7 +89,7 @@ def small() -> PiCAConfig:
             encoder_channels=(32, 16, 8), geometry_channels=(32, 16, 3),
             expression_channels=(32, 16, 4),
             pixel_decoder=PixelDecoderConfig(uv_map_size=256, uv_line_size=256)),
-        batch_size=2, lr=2e-3, iters=10000)
+        batch_size=2, lr=2e-3, iters=10000, render_subpixels=2)
 
 
 CONFIGS = {"paper": paper, "small": small}

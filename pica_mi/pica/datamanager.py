@@ -64,6 +64,7 @@ class PiCADataManager:
         self.texture_size = texture_size
         self._frames: dict[tuple[str, str], FrameInputs] = {}
         self._views: dict[tuple[str, str, str], View] = {}
+        self._backgrounds: dict[str, torch.Tensor] = {}
         parts_file = capture.root / "tracked_mesh" / "parts.json"
         self.parts = json.loads(parts_file.read_text()) if parts_file.exists() else {}
         self.neutral = self._neutral_mesh()
@@ -90,6 +91,17 @@ class PiCADataManager:
                 torch.tensor(pm, dtype=torch.float32).permute(2, 0, 1).contiguous(),
                 torch.tensor(verts, dtype=torch.float32), np.asarray(pose, np.float64))
         return self._frames[key]
+
+    def background(self, camera_id: str) -> torch.Tensor:
+        """(H, W, 3) linear RGB background plate of a camera (CaptureError when missing)."""
+        if camera_id not in self._backgrounds:
+            plate = self.capture.background(camera_id)
+            if plate is None:
+                raise CaptureError(self.capture.root, f"camera {camera_id} has no background "
+                                   "plate (backgrounds/<camera>.png); fit with background "
+                                   "'black' instead")
+            self._backgrounds[camera_id] = torch.tensor(plate[..., :3], dtype=torch.float32)
+        return self._backgrounds[camera_id]
 
     def view(self, segment: str, frame: str, camera_id: str) -> View:
         key = (segment, frame, camera_id)

@@ -40,7 +40,18 @@ class PiCAMethod:
             cfg.loss.smooth_laplacian, cfg.loss.ema)
         cam0 = capture.camera(splits.train_cameras[0])
         self.renderer = PiCARenderer(self.data.faces, self.data.uvs, self.data.face_uvs,
-                                     self.data.n_vertices, cam0, m.pixel_decoder)
+                                     self.data.n_vertices, cam0, m.pixel_decoder,
+                                     subpixels=cfg.render_subpixels)
+        cameras = splits.train_cameras + splits.heldout_cameras
+        #: the background actually used: "capture" (the plates) or "black"
+        self.background = cfg.background
+        if cfg.background == "auto":
+            has_plates = all((p := capture.background_path(c)) is not None and p.exists()
+                             for c in cameras)
+            self.background = "capture" if has_plates else "black"
+        if self.background == "capture":
+            for c in cameras:
+                self.data.background(c)  # fail now, naming the camera, not mid-fit
         self.samples_per_step = cfg.batch_size
         self._last_vertices = None
 
@@ -71,13 +82,20 @@ class PiCAMethod:
     def render_view(self, vertices: torch.Tensor, E: torch.Tensor, view_pose: np.ndarray,
                     camera, seed: int = 0, slot: int = 0) -> torch.Tensor:
         """vertices (V, 3) head-local, E (4, w, w) -> (H, W, 5) (RGB, alpha, mask); ``slot``:
-        the batch element (see :class:`PiCARenderer`)."""
+        the batch element (see :class:`PiCARenderer`). RGB is composited over the camera's
+        background plate when :attr:`background` is ``"capture"`` and ``camera`` is one of
+        the capture's (other cameras, e.g. an orbit, get black)."""
         h2w, w2h = _pose_matrices(view_pose)
         R = torch.tensor(h2w[:3, :3], dtype=torch.float32)
         t = torch.tensor(h2w[:3, 3], dtype=torch.float32)
         world = vertices @ R.T + t
-        return self.renderer.render(world, E, self.model.pixel_decoder, camera, w2h, seed=seed,
-                                    slot=slot)
+        img = self.renderer.render(world, E, self.model.pixel_decoder, camera, w2h, seed=seed,
+                                   slot=slot)
+        if self.background == "capture" and camera.id in self.data.capture.cameras:
+            bg = self.data.background(camera.id)
+            rgb = img[..., :3] + (1.0 - img[..., 3:4]) * bg
+            img = torch.cat([rgb, img[..., 3:]], -1)
+        return img
 
     # ------------------------------------------------------------------ training
     def training_step(self, step: int, rng: np.random.Generator) -> dict:

@@ -23,7 +23,9 @@ class PiCARenderer:
     """Renders (H, W, 5) = RGB, alpha, mask for a camera, differentiably from torch inputs.
 
     ``faces``/``uvs``/``face_uvs`` the tracking-mesh topology, ``camera`` any capture camera
-    (fixes the film size), ``pixel_cfg`` the pixel decoder's configuration.
+    (fixes the film size), ``pixel_cfg`` the pixel decoder's configuration, ``subpixels`` k:
+    k x k rays per pixel, box-filtered (RGB is premultiplied by the fractional coverage, which
+    the alpha channel holds); 1 traces pixel centres.
 
     Each batch element renders into a scene of its own (``slot``): Mitsuba's differentiable
     render replays the scene in the backward pass, so the scene must still hold that element's
@@ -31,7 +33,9 @@ class PiCARenderer:
     batch would give every render the gradients of the last one.
     """
 
-    def __init__(self, faces, uvs, face_uvs, n_vertices: int, camera, pixel_cfg):
+    def __init__(self, faces, uvs, face_uvs, n_vertices: int, camera, pixel_cfg,
+                 subpixels: int = 1):
+        self.subpixels = int(subpixels)
         self.pos_index, self._r_uvs, self._r_faces = split_uv_seams(faces, face_uvs, uvs)
         self.pos_index_t = torch.tensor(self.pos_index, dtype=torch.long)
         self.pixel_cfg = pixel_cfg
@@ -54,7 +58,8 @@ class PiCARenderer:
         mesh = mitsuba_mesh("avatar", placeholder, self._r_faces, self._r_uvs, bsdf=bsdf)
         scene = mi.load_dict({
             "type": "scene",
-            "integrator": {"type": "pica_raster", "buffers": "mask"},
+            "integrator": {"type": "pica_raster", "buffers": "mask",
+                           "subpixels": self.subpixels},
             "avatar": mesh,
             "sensor": sensor_dict(self._camera0),
         })
@@ -88,7 +93,7 @@ class PiCARenderer:
         """vertices_world (V, 3) mm; expression_map (C, w, w) (row 0 = v = 1); ``decoder`` the
         :class:`PixelDecoderParams`; world_to_head (4, 4); ``slot`` the batch element (renders
         whose gradients are pending at the same time need different slots). Returns
-        (H, W, 5) torch."""
+        (H, W, 5) torch: RGB (premultiplied), coverage, coverage."""
         import drjit as dr
         import mitsuba as mi
 
@@ -111,5 +116,7 @@ class PiCARenderer:
 
         # dr.wrap converts plain tensors only: pass views of the nn.Parameters
         maps = [t.view_as(t) for t in (decoder.uv_map, decoder.uv_u, decoder.uv_v)]
-        return _render(render_vertices, expression_map.permute(1, 2, 0).contiguous(), *maps,
-                       decoder.flat_weights())
+        img = _render(render_vertices, expression_map.permute(1, 2, 0).contiguous(), *maps,
+                      decoder.flat_weights())
+        # the film's alpha is 1 wherever any sub-ray hit; the mask buffer is the coverage
+        return torch.cat([img[..., :3], img[..., 4:5], img[..., 4:5]], -1)

@@ -2,10 +2,14 @@
 with SIGKILL mid-run and resumed with ``--resume``, and one run data-parallel by ``torchrun``
 with 2 processes on the CPU (gloo).
 
-Tolerance: parameters agree to 1e-3 (absolute, after Adam steps of lr 2e-3). Two identical
-one-process fits already differ by up to ~1e-4: Dr.Jit accumulates the texture gradients with
-atomic adds whose order varies between runs, and Adam amplifies such differences in
-near-zero gradient entries.
+Tolerance: after 24 Adam steps (lr 2e-3, uv maps 2e-2) the parameters agree to 5e-3 in the
+worst entry and 5e-5 RMS over all 660k entries. Two identical one-process fits already differ
+by up to ~1e-3 (RMS ~5e-6): Dr.Jit's reductions of gradients over pixels run in a
+thread-dependent order, and Adam turns the rounding differences of near-zero gradients into
+differences of up to a step. A resume that replayed different views or noise differs by
+orders of magnitude more. The fits trace pixel centres (``--render-subpixels 1``): with 2 x 2
+supersampling many more uv-map texels get near-zero gradients, and the same rounding noise
+grows to ~1e-2 in single entries (RMS ~1e-4), too close to what the test must catch.
 """
 from __future__ import annotations
 
@@ -22,7 +26,7 @@ import torch
 
 pytestmark = pytest.mark.slow
 
-ATOL = 1e-3
+MAX_TOL, RMS_TOL = 5e-3, 5e-5
 
 
 def _fit_args(capture, run, iters):
@@ -30,7 +34,7 @@ def _fit_args(capture, run, iters):
     return ["fit", "pica", "--capture", str(capture), "--out", str(run), "--iters", str(iters),
             "--batch", "2", "--checkpoint-every", "3", "--keep-checkpoints", "10",
             "--log-every", "1", "--image-every", "0", "--heldout-cameras", "2",
-            "--heldout-segments", "1", "--quiet"]
+            "--heldout-segments", "1", "--render-subpixels", "1", "--quiet"]
 
 
 def _cli(*args) -> list[str]:
@@ -60,14 +64,18 @@ def _oldest_model(run: Path) -> dict[str, torch.Tensor]:
 
 def _assert_same_parameters(a: dict, b: dict, initial: dict | None = None) -> float:
     assert a.keys() == b.keys()
-    worst = max(float((a[k].double() - b[k].double()).abs().max()) for k in a
-                if a[k].is_floating_point())
-    assert worst < ATOL, worst
+
+    def diff(x, y):
+        return torch.cat([(x[k].double() - y[k].double()).reshape(-1) for k in x
+                          if x[k].is_floating_point()]).abs()
+
+    d = diff(a, b)
+    assert float(d.max()) < MAX_TOL and float(d.pow(2).mean().sqrt()) < RMS_TOL, \
+        (float(d.max()), float(d.pow(2).mean().sqrt()))
     if initial is not None:  # the fits moved the parameters by much more than the tolerance
-        moved = max(float((a[k].double() - initial[k].double()).abs().max()) for k in a
-                    if a[k].is_floating_point())
-        assert moved > 5 * ATOL, moved
-    return worst
+        moved = diff(a, initial)
+        assert float(moved.pow(2).mean().sqrt()) > 20 * RMS_TOL, float(moved.pow(2).mean())
+    return float(d.max())
 
 
 @pytest.fixture(scope="module")

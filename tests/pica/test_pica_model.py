@@ -211,3 +211,40 @@ def test_batch_gradient_is_the_mean_of_per_view_gradients(tiny_capture, variant_
         assert float((alone[0][name] - alone[1][name]).norm()) > 0.1 * float(mean.norm())
         torch.testing.assert_close(together[name], mean, rtol=1e-3,
                                    atol=1e-3 * float(mean.abs().max()))
+
+
+def test_avatar_is_composited_over_the_background_plate(tiny_capture, variant_name):
+    from pica_mi.capture import Capture
+    from pica_mi.pica.config import small
+    from pica_mi.pica.method import PiCAMethod
+    from pica_mi.train import make_splits
+
+    cap = Capture.open(tiny_capture)
+    splits = make_splits(cap.camera_ids, list(cap.segments), 1, 1, seed=0)
+    torch.manual_seed(0)
+    method = PiCAMethod(cap, splits, small())
+    assert method.background == "capture" and method.cfg.render_subpixels == 2
+    seg, frame, cam = method.data.views_of("train")[0]
+    p = method.predict(seg, frame, cam)
+    plate = cap.background(cam)[..., :3]
+    outside, inside = p["alpha"] == 0, p["alpha"] == 1
+    assert outside.sum() > 50 and inside.sum() > 50
+    np.testing.assert_allclose(p["rgb"][outside], plate[outside], atol=1e-6)
+    # 2 x 2 rays per pixel: the silhouette has fractional coverage
+    assert np.isin(np.round(p["alpha"][~outside & ~inside] * 4), [1, 2, 3]).all()
+    assert (~outside & ~inside).sum() > 10
+
+    cfg = small()
+    cfg.background = "black"
+    torch.manual_seed(0)
+    black = PiCAMethod(cap, splits, cfg).predict(seg, frame, cam)
+    assert np.abs(black["rgb"][outside]).max() == 0.0
+
+
+@pytest.mark.parametrize("field, value, message", [
+    ("background", "white", "background must be"), ("render_subpixels", 0, "render_subpixels must be")])
+def test_bad_render_options_are_refused(field, value, message):
+    from pica_mi.pica.config import PiCAConfig
+
+    with pytest.raises(ValueError, match=message):
+        PiCAConfig(**{field: value})
