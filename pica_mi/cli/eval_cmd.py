@@ -23,6 +23,7 @@ def run(args) -> int:
 
     import pica_mi
     from pica_mi.metrics import per_image_path, write_metrics_json
+    from pica_mi.metrics.report import check_existing_metrics
     from pica_mi.pica.run import evaluate, is_pica_run, open_run
     from pica_mi.train import SPLIT_NAMES
 
@@ -33,8 +34,8 @@ def run(args) -> int:
     if not is_pica_run(args.run_dir):
         raise FileNotFoundError(f"{args.run_dir}: not a fitted run (no pica.json)")
     out = Path(args.out)
-    for path in (out, per_image_path(out)):
-        _check_existing(path)
+    for path in (out, per_image_path(out)):  # refused before any work: no new grid is left
+        check_existing_metrics(path)
     pica_mi.set_variant(args.variant)
     method = open_run(args.run_dir, capture_dir=args.capture)
     grid = out.with_name(f"{out.stem}_{args.split}_grid.png")
@@ -46,20 +47,3 @@ def run(args) -> int:
     print(f"{args.split}: MSE {summary['mse']:.2f}, PSNR {summary['psnr']:.2f} dB, "
           f"SSIM {summary['ssim']:.4f}{lp} over {summary['n_images']} images -> {out}, {grid}")
     return 0
-
-
-def _check_existing(path) -> None:
-    """Refuse, before any work, a metrics file the merge could not keep (it is never
-    overwritten, and a failed eval should not leave a new grid image behind)."""
-    import json
-
-    if not path.exists():
-        return
-    try:
-        data = json.loads(path.read_text(encoding="utf-8"))
-    except (OSError, ValueError) as exc:
-        raise ValueError(f"{path}: existing metrics file is not valid JSON ({exc}); "
-                         f"not overwriting it") from None
-    if not isinstance(data, dict):
-        raise ValueError(f"{path}: existing metrics file holds a {type(data).__name__}, "
-                         f"expected an object of splits; not overwriting it")

@@ -195,7 +195,10 @@ def _locked(path: Path) -> Iterator[None]:
         os.close(fd)          # closing releases the lock
 
 
-def _load_existing(path: Path) -> dict:
+def check_existing_metrics(path) -> dict:
+    """The splits already in a metrics JSON ({} when there is none); ValueError naming the
+    file when it could not be merged (a merge never overwrites such a file)."""
+    path = Path(path)
     if not path.exists():
         return {}
     try:
@@ -211,7 +214,7 @@ def _load_existing(path: Path) -> dict:
 
 def _merge_write(path: Path, new: Mapping) -> dict:
     with _locked(path):
-        data = _load_existing(path)
+        data = check_existing_metrics(path)
         data.update(_jsonable(dict(new)))
         text = json.dumps(data, indent=2, allow_nan=False) + "\n"
         atomic_write_text(path, text)

@@ -1,0 +1,306 @@
+"""The pixel-aligned radiance field (PVA section 3.1, eqs. 2-4).
+
+For a volume point X: project it into every conditioning view (eq. 3,
+:func:`pica_mi.pva.cameras.volume_projection`), sample that view's feature map bilinearly at
+the projection (eq. 4; OpenCV pixel centres, clamped to the border like ``grid_sample``'s
+``padding_mode="border"``), aggregate the views (:mod:`pica_mi.pva.aggregation`) and run the
+radiance network N on ``[phi(X), f_X]`` (plus ``phi_dir(d)`` when view dependent):
+``rgb = sigmoid(N_0..2)``, ``sigma = softplus(N_3 + density_bias)`` (or ReLU).
+
+- :class:`PixelAlignedParams`: the torch parameters (N, and N_cf for ``camera_summarized``);
+  flat layout ``[N's weights, N_cf's weights]``.
+- :class:`PixelAlignedField`: the Dr.Jit field the ``pica_volume`` integrator evaluates. Its
+  parameters (``mi.traverse`` names under ``integrator.field.``): ``weights`` (P,),
+  ``features`` (n, h, w, C) (both differentiable), ``projections`` (n * 12,) row-major
+  (3, 4) matrices, ``camera_codes`` (n * 7,). With ``mlp_backend="fused"`` the backward is
+  hand-written (:meth:`PixelAlignedField.adjoint`); with ``"coopvec"`` Dr.Jit's AD
+  differentiates :meth:`PixelAlignedField.eval`.
+"""
+from __future__ import annotations
+
+import numpy as np
+import torch
+from torch import nn
+
+from pica_mi.pva.aggregation import aggregate_backward, aggregate_drjit
+from pica_mi.pva.config import CAMERA_CODE_SIZE, PVAFieldConfig
+from pica_mi.pva.encoding import encode_drjit
+from pica_mi.pva.field import Field, FieldAdjoint
+from pica_mi.pva.mlp import (MLPParams, backward, coopvec_network, forward, weights_as_ad_scalars,
+                             weights_as_scalars)
+
+
+class PixelAlignedParams(nn.Module):
+    """Trainable weights of the pixel-aligned field (the feature extractor is separate)."""
+
+    def __init__(self, cfg: PVAFieldConfig):
+        super().__init__()
+        self.cfg = cfg
+        self.radiance = MLPParams(cfg.radiance_spec())
+        cf = cfg.cf_spec()
+        self.cf = MLPParams(cf) if cf is not None else None
+
+    def flat_weights(self) -> torch.Tensor:
+        parts = [self.radiance.flat_weights()]
+        if self.cf is not None:
+            parts.append(self.cf.flat_weights())
+        return torch.cat(parts)
+
+
+# ----------------------------------------------------------------------------- Dr.Jit
+def reduce_mode():
+    """Weight gradients sum over every lane: per-thread copies (Expand) beat atomics by far on
+    the CPU; other backends fall back to their default."""
+    import drjit as dr
+    import mitsuba as mi
+
+    return dr.ReduceMode.Expand if mi.variant().startswith("llvm") else dr.ReduceMode.Auto
+
+
+def output_activations(raw: list, density_activation: str, density_bias: float):
+    """(sigma, [r, g, b]) from the network's 4 raw outputs."""
+    import drjit as dr
+
+    rgb = [dr.rcp(1.0 + dr.exp(-r)) for r in raw[:3]]
+    a = raw[3] + density_bias
+    if density_activation == "relu":
+        sigma = dr.maximum(a, 0.0)
+    else:
+        sigma = dr.maximum(a, 0.0) + dr.log1p(dr.exp(-dr.abs(a)))
+    return sigma, rgb
+
+
+def output_adjoint(raw: list, rgb: list, d_sigma, d_rgb: list, density_activation: str,
+                   density_bias: float) -> list:
+    """dL/d(raw outputs) from dL/dsigma and dL/drgb."""
+    import drjit as dr
+
+    delta = [g * c * (1.0 - c) for g, c in zip(d_rgb, rgb)]
+    a = raw[3] + density_bias
+    if density_activation == "relu":
+        delta.append(dr.select(a > 0.0, d_sigma, 0.0))
+    else:
+        delta.append(d_sigma * dr.rcp(1.0 + dr.exp(-a)))
+    return delta
+
+
+class BilinearTaps:
+    """The four texels and weights of a bilinear lookup of n feature maps stored as one flat
+    (n, h, w, C) array, at pixel coordinates (u, v) of view ``view``."""
+
+    def __init__(self, u, v, view: int, h: int, w: int, C: int):
+        import drjit as dr
+        import mitsuba as mi
+
+        x = dr.clip(u, 0.0, w - 1.0)
+        y = dr.clip(v, 0.0, h - 1.0)
+        x0 = dr.minimum(mi.UInt32(dr.floor(x)), w - 2)
+        y0 = dr.minimum(mi.UInt32(dr.floor(y)), h - 2)
+        fx, fy = x - mi.Float(x0), y - mi.Float(y0)
+        row = (y0 + view * h) * w + x0
+        self.index = [row * C, (row + 1) * C, (row + w) * C, (row + w + 1) * C]
+        self.weight = [(1.0 - fx) * (1.0 - fy), fx * (1.0 - fy), (1.0 - fx) * fy, fx * fy]
+        self.C = C
+
+    def sample(self, source) -> list:
+        import drjit as dr
+        import mitsuba as mi
+
+        out = []
+        for c in range(self.C):
+            acc = None
+            for i, wt in zip(self.index, self.weight):
+                v = wt * dr.gather(mi.Float, source, i + c)
+                acc = v if acc is None else acc + v
+            out.append(acc)
+        return out
+
+    def scatter_grad(self, target, grad: list, active) -> None:
+        import drjit as dr
+
+        for c, g in enumerate(grad):
+            for i, wt in zip(self.index, self.weight):
+                dr.scatter_add(target, wt * g, i + c, active)
+
+
+class PixelAlignedField(Field):
+    """Pixel-aligned radiance field; see the module docstring for its parameters."""
+
+    def __init__(self, cfg: PVAFieldConfig):
+        import mitsuba as mi
+
+        self.cfg = cfg
+        self.spec = cfg.radiance_spec()
+        self.cf_spec = cfg.cf_spec()
+        self.cf_offset = self.spec.n_weights
+        self.weights = mi.Float(np.zeros(cfg.n_weights, np.float32))
+        self.features = mi.TensorXf(np.zeros((cfg.n_views, 2, 2, cfg.feature_channels),
+                                             np.float32))
+        self.projections = mi.Float(np.tile(np.eye(3, 4, dtype=np.float32).ravel(), cfg.n_views))
+        self.camera_codes = mi.Float(np.zeros(cfg.n_views * CAMERA_CODE_SIZE, np.float32))
+        self.parameters_changed([])
+
+    # ---------------------------------------------------------------- parameters
+    def traverse(self, callback) -> None:
+        import mitsuba as mi
+
+        diff = mi.ParamFlags.Differentiable
+        callback.put("weights", self.weights, diff)
+        callback.put("features", self.features, diff)
+        callback.put("projections", self.projections, mi.ParamFlags.NonDifferentiable)
+        callback.put("camera_codes", self.camera_codes, mi.ParamFlags.NonDifferentiable)
+
+    def parameters_changed(self, keys=()) -> None:
+        import drjit as dr
+
+        cfg = self.cfg
+        shape = tuple(self.features.shape)
+        if len(shape) != 4 or shape[3] != cfg.feature_channels or shape[1] < 2 or shape[2] < 2:
+            raise ValueError(f"pixel-aligned field: features must be (n, h, w, "
+                             f"{cfg.feature_channels}) with h, w >= 2, got {shape}")
+        n = shape[0]
+        if cfg.aggregation == "concat" and n != cfg.n_views:
+            raise ValueError(f"pixel-aligned field: concat aggregation needs exactly "
+                             f"{cfg.n_views} views, got {n}")
+        if dr.width(self.projections) != 12 * n:
+            raise ValueError(f"pixel-aligned field: {n} views need {12 * n} projection "
+                             f"entries, got {dr.width(self.projections)}")
+        if cfg.aggregation == "camera_summarized" and dr.width(self.camera_codes) != 7 * n:
+            raise ValueError(f"pixel-aligned field: {n} views need {7 * n} camera-code "
+                             f"entries, got {dr.width(self.camera_codes)}")
+        if dr.width(self.weights) != cfg.n_weights:
+            raise ValueError(f"pixel-aligned field: {dr.width(self.weights)} weights given, "
+                             f"the configuration needs {cfg.n_weights}")
+        self.n_views, self.map_h, self.map_w = n, shape[1], shape[2]
+        self._proj = weights_as_scalars(self.projections)
+        self._cams = weights_as_scalars(self.camera_codes) \
+            if cfg.aggregation == "camera_summarized" else []
+        self._scalars = weights_as_scalars(self.weights) if cfg.mlp_backend == "fused" else None
+
+    # ---------------------------------------------------------------- evaluation
+    def _taps(self, x) -> list:
+        import drjit as dr
+
+        out = []
+        for v in range(self.n_views):
+            P = self._proj[12 * v:12 * v + 12]
+            X = dr.fma(P[0], x.x, dr.fma(P[1], x.y, dr.fma(P[2], x.z, P[3])))
+            Y = dr.fma(P[4], x.x, dr.fma(P[5], x.y, dr.fma(P[6], x.z, P[7])))
+            Z = dr.fma(P[8], x.x, dr.fma(P[9], x.y, dr.fma(P[10], x.z, P[11])))
+            iz = dr.rcp(dr.maximum(Z, 1e-6))
+            out.append(BilinearTaps(X * iz, Y * iz, v, self.map_h, self.map_w,
+                                    self.cfg.feature_channels))
+        return out
+
+    def _cam_lists(self) -> list:
+        return [self._cams[7 * v:7 * v + 7] for v in range(self.n_views)] if self._cams else \
+            [None] * self.n_views
+
+    def _inputs(self, x, d, f_x) -> list:
+        cfg = self.cfg
+        inp = encode_drjit([x.x, x.y, x.z], cfg.n_frequencies, cfg.include_input) + list(f_x)
+        if cfg.view_dependent:
+            inp += encode_drjit([d.x, d.y, d.z], cfg.n_dir_frequencies)
+        return inp
+
+    def _evaluate(self, x, d, w, features, keep: bool, cf_net=None, net=None):
+        cfg = self.cfg
+        taps = self._taps(x)
+        feats = [t.sample(features) for t in taps]
+        f_x, agg_saved = aggregate_drjit(cfg.aggregation, feats, self._cam_lists(), w,
+                                         self.cf_spec, self.cf_offset, keep, cf_net)
+        inp = self._inputs(x, d, f_x)
+        if net is not None:
+            raw, mlp_saved = net(inp), None
+        else:
+            raw, mlp_saved = forward(w, inp, self.spec, 0, keep)
+        sigma, rgb = output_activations(raw, cfg.density_activation, cfg.density_bias)
+        saved = (taps, agg_saved, mlp_saved, raw, rgb) if keep else None
+        return sigma, rgb, saved
+
+    def eval(self, x, d, active=True):
+        """Differentiable by Dr.Jit's AD w.r.t. ``weights`` and ``features``."""
+        import mitsuba as mi
+
+        cf_net = net = None
+        if self.cfg.mlp_backend == "coopvec":
+            net = coopvec_network(self.weights, self.spec)
+            if self.cf_spec is not None:
+                cf_net = coopvec_network(self.weights, self.cf_spec, self.cf_offset)
+            w = None
+        else:
+            w = weights_as_ad_scalars(self.weights)
+        sigma, rgb, _ = self._evaluate(x, d, w, self.features.array, False, cf_net, net)
+        return sigma, mi.Color3f(*rgb)
+
+    def eval_primal(self, x, d, active=True):
+        import drjit as dr
+        import mitsuba as mi
+
+        if self._scalars is None:
+            return super().eval_primal(x, d, active)
+        sigma, rgb, _ = self._evaluate(x, d, self._scalars, dr.detach(self.features.array), False)
+        return sigma, mi.Color3f(*rgb)
+
+    def adjoint(self):
+        return _PixelAlignedAdjoint(self) if self._scalars is not None else None
+
+
+class _PixelAlignedAdjoint(FieldAdjoint):
+    """Fused backward: the radiance network, N_cf and the bilinear taps by hand; weight
+    gradients in per-lane accumulators, feature-map gradients scattered per sample."""
+
+    def __init__(self, field: PixelAlignedField):
+        import drjit as dr
+        import mitsuba as mi
+
+        self.field = field
+        self.features = dr.detach(field.features.array)
+        self.grad_features = dr.zeros(mi.Float, dr.width(self.features))
+        cfg = field.cfg
+        n_pos, n_feat = cfg.position_size, cfg.feature_size
+        self.need = [False] * n_pos + [True] * n_feat + [False] * cfg.direction_size
+        self.n_pos, self.n_feat = n_pos, n_feat
+
+    def begin(self, n: int) -> list:
+        import drjit as dr
+        import mitsuba as mi
+
+        return [dr.zeros(mi.Float, n) for _ in range(self.field.cfg.n_weights)]
+
+    def eval_saved(self, x, d, active):
+        import mitsuba as mi
+
+        f = self.field
+        sigma, rgb, saved = f._evaluate(x, d, f._scalars, self.features, True)
+        return sigma, mi.Color3f(*rgb), saved
+
+    def backward(self, saved, d_sigma, d_rgb, acc: list, active) -> list:
+        f, cfg = self.field, self.field.cfg
+        taps, agg_saved, mlp_saved, raw, rgb = saved
+        acc = list(acc)
+        delta = output_adjoint(raw, rgb, d_sigma, [d_rgb.x, d_rgb.y, d_rgb.z],
+                               cfg.density_activation, cfg.density_bias)
+        g_in = backward(f._scalars, mlp_saved, delta, acc, f.spec, 0, self.need)
+        g_f = g_in[self.n_pos:self.n_pos + self.n_feat]
+        per_view = aggregate_backward(cfg.aggregation, g_f, agg_saved, f._scalars, acc,
+                                      f.cf_spec, f.cf_offset, f.n_views, cfg.feature_channels)
+        for t, g in zip(taps, per_view):
+            t.scatter_grad(self.grad_features, g, active)
+        return acc
+
+    def end(self, acc: list) -> None:
+        import drjit as dr
+        import mitsuba as mi
+
+        f = self.field
+        n = dr.width(acc[0]) if acc else 0
+        grad_w = dr.zeros(mi.Float, f.cfg.n_weights)
+        zero = dr.zeros(mi.UInt32, n)
+        mode = reduce_mode()
+        for k, a in enumerate(acc):
+            dr.scatter_add(grad_w, a, zero + k, mode=mode)
+        if dr.grad_enabled(f.weights):
+            dr.accum_grad(f.weights, grad_w)
+        if dr.grad_enabled(f.features):
+            dr.accum_grad(f.features, mi.TensorXf(self.grad_features, f.features.shape))
