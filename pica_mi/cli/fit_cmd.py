@@ -29,6 +29,9 @@ def add_parser(sub) -> None:
     pica.add_argument("--background", default=None, choices=["auto", "capture", "black"],
                       help="what the avatar is composited over: the capture's background plates "
                            "(auto: when it has them, the default) or black")
+    pica.add_argument("--threads", type=int, default=None,
+                      help="CPU threads for PyTorch and Dr.Jit (default: all cores; 1 is much "
+                           "faster when other jobs share the cores)")
     pica.add_argument("--max-minutes", type=float, default=None,
                       help="stop (with a checkpoint) after this long")
     pica.add_argument("--checkpoint-every", type=int, default=250)
@@ -62,7 +65,11 @@ def run_pica(args) -> int:
                              image_every=args.image_every, max_minutes=args.max_minutes,
                              progress=not args.quiet, lr_final=cfg.lr_final,
                              param_groups={"pixel_decoder.uv": cfg.map_lr_multiplier})
-        torch.set_num_threads(max(1, torch.get_num_threads()))
+        if args.threads:
+            import drjit as dr
+
+            torch.set_num_threads(args.threads)
+            dr.set_thread_count(args.threads)
         final = Trainer(out, method, tcfg).fit(resume=args.resume)
         if dist.is_main():
             print(f"run {out}: step {final.get('step')}, "
