@@ -17,6 +17,9 @@ def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--points", type=int, default=1_000_000)
     ap.add_argument("--repeats", type=int, default=5)
+    ap.add_argument("--threads", type=int, default=None,
+                    help="threads for both (default: all cores); 1 for a fair comparison "
+                         "when other jobs share the cores")
     ap.add_argument("--json", default=None, help="also write the result here")
     args = ap.parse_args()
 
@@ -27,6 +30,10 @@ def main() -> None:
     variant = pica_mi.set_variant()
     import drjit as dr
     import mitsuba as mi
+
+    if args.threads:
+        torch.set_num_threads(args.threads)
+        dr.set_thread_count(args.threads)
 
     from pica_mi.pica.pixel_decoder import (PixelDecoderConfig, PixelDecoderParams, _bilinear_torch,
                                             evaluate_drjit, evaluate_torch, lookup_drjit,
@@ -88,7 +95,7 @@ def main() -> None:
     td = float(np.median([run_drjit() for _ in range(args.repeats)]))
     tt = float(np.median([run_torch() for _ in range(args.repeats)]))
     print(f"pixel decoder fwd+bwd (all parameter and map gradients), {n} points, {variant}, "
-          f"torch threads {torch.get_num_threads()}")
+          f"threads: torch {torch.get_num_threads()}, Dr.Jit {dr.thread_count()}")
     print(f"  Dr.Jit  {td * 1000:8.1f} ms")
     print(f"  PyTorch {tt * 1000:8.1f} ms")
     print(f"  ratio (PyTorch / Dr.Jit): {tt / td:.1f}x")
