@@ -36,8 +36,7 @@ def main() -> None:
         dr.set_thread_count(args.threads)
 
     from pica_mi.pica.pixel_decoder import (PixelDecoderConfig, PixelDecoderParams, _bilinear_torch,
-                                            evaluate_drjit, evaluate_torch, lookup_drjit,
-                                            uv_code_drjit)
+                                            evaluate_drjit, evaluate_torch, uv_code_drjit)
 
     torch.manual_seed(0)
     cfg = PixelDecoderConfig()
@@ -67,8 +66,11 @@ def main() -> None:
             dr.enable_grad(a)
         p = mi.Point2f(uv[:, 0], uv[:, 1])
         t0 = time.perf_counter()
-        code = uv_code_drjit(p, uv_map, uv_u, uv_v)
-        e = lookup_drjit(expr, p.x, p.y)
+        lin, clamp = dr.FilterMode.Linear, dr.WrapMode.Clamp  # as the shader's maps
+        code = uv_code_drjit(p, mi.Texture2f(uv_map, filter_mode=lin, wrap_mode=clamp),
+                             mi.Texture1f(uv_u, filter_mode=lin, wrap_mode=clamp),
+                             mi.Texture1f(uv_v, filter_mode=lin, wrap_mode=clamp))
+        e = list(mi.Texture2f(expr, filter_mode=lin, wrap_mode=clamp).eval(p))
         rgb = evaluate_drjit(code, [mi.Float(xyz[:, k]) for k in range(3)], e, flat, shapes, cfg)
         loss = dr.sum(rgb[0] * mi.Float(w_out[:, 0]) + rgb[1] * mi.Float(w_out[:, 1])
                       + rgb[2] * mi.Float(w_out[:, 2]))

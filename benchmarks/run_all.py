@@ -25,6 +25,9 @@ BENCHMARKS = {
     "pica_frame": ("pica_frame.py", [], ["--size", "64", "--repeats", "1", "--config", "small"]),
     "synth_default": ("synth_default.py", [],
                       ["--cameras", "2", "--size", "32", "--frames", "1"]),
+    "pva_field": ("pva_field.py", ["--threads", "1"],
+                  ["--rays", "64", "--samples", "16", "--repeats", "1"]),
+    "pva_memory": ("pva_memory.py", [], ["--rays", "64", "--samples", "8,16"]),
 }
 
 

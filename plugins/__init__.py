@@ -15,7 +15,7 @@ from __future__ import annotations
 import importlib
 import sys
 
-PLUGIN_MODULES = ["raster", "opencv_sensor", "pixel_decoder"]
+PLUGIN_MODULES = ["raster", "opencv_sensor", "pixel_decoder", "volume_integrator"]
 
 _registered_for: set[str] = set()
 

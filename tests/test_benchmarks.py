@@ -18,7 +18,8 @@ def test_run_all_quick_writes_one_summary(tmp_path):
                            str(tmp_path)], capture_output=True, text=True, timeout=900)
     assert done.returncode == 0, done.stdout[-2000:] + done.stderr[-2000:]
     records = json.loads((tmp_path / "summary.json").read_text())
-    assert [r["name"] for r in records] == ["pixel_decoder", "pica_frame", "synth_default"]
+    assert [r["name"] for r in records] == ["pixel_decoder", "pica_frame", "synth_default",
+                                            "pva_field", "pva_memory"]
     pd = records[0]
     assert pd["ours"] > 0 and pd["reference"] > 0
     assert pd["ratio"] == pytest.approx(pd["reference"] / pd["ours"])

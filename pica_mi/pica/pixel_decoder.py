@@ -271,49 +271,15 @@ def evaluate_drjit(uv_code: list, xyz: list, expr: list, flat, layer_shapes,
                           list(expr), flat, scalars, plan))
 
 
-def lookup_drjit(tensor, u, v=None) -> list:
-    """Bilinear (linear when ``v`` is None) lookup of a (H, W, C) (or (L, C)) TensorXf at
-    coordinates in [0, 1] (texel centres at (k + 0.5) / size, clamped at the border: the same
-    as :func:`_bilinear_torch`). Returns C Floats. Written with gathers rather than
-    ``mi.Texture2f`` so that the adjoint scatter of the map's gradient runs in Expand mode on
-    the CPU (per-thread copies instead of contended atomics)."""
-    import drjit as dr
+def uv_code_drjit(uv, uv_map_tex, uv_u_tex, uv_v_tex) -> list:
+    """8 Floats: the 2D map (4 channels) and the 1D maps over u and v (2 each) at ``uv``
+    (Mitsuba uv: v = 0 at the top row of the maps)."""
     import mitsuba as mi
 
-    mode = _reduce_mode()
-    if v is None:
-        (W, C), H = tensor.shape, 1
-    else:
-        H, W, C = tensor.shape
-
-    def taps(t, size):
-        x = dr.clip(t * size - 0.5, 0.0, size - 1.0)
-        i0 = dr.minimum(mi.UInt32(dr.floor(x)), max(size - 2, 0))
-        return i0, x - mi.Float(i0), 1 if size > 1 else 0
-
-    x0, fx, dx = taps(u, W)
-    if v is None:
-        corners = [(x0, 1.0 - fx), (x0 + dx, fx)]
-    else:
-        y0, fy, dy = taps(v, H)
-        row0, row1 = y0 * W, (y0 + dy) * W
-        corners = [(row0 + x0, (1.0 - fx) * (1.0 - fy)), (row0 + x0 + dx, fx * (1.0 - fy)),
-                   (row1 + x0, (1.0 - fx) * fy), (row1 + x0 + dx, fx * fy)]
-    flat = tensor.array
-    out = []
-    for c in range(C):
-        acc = mi.Float(0.0)
-        for texel, weight in corners:
-            acc = dr.fma(dr.gather(mi.Float, flat, texel * C + c, mode=mode), weight, acc)
-        out.append(acc)
-    return out
-
-
-def uv_code_drjit(uv, uv_map, uv_u, uv_v) -> list:
-    """8 Floats: the 2D map (4 channels) and the 1D maps over u and v (2 each) at ``uv``
-    (TensorXf maps; Mitsuba uv: v = 0 at the top row of the maps)."""
-    return (lookup_drjit(uv_map, uv.x, uv.y) + lookup_drjit(uv_u, uv.x)
-            + lookup_drjit(uv_v, uv.y))
+    code = list(uv_map_tex.eval(uv))
+    code += list(uv_u_tex.eval(mi.Point1f(uv.x)))
+    code += list(uv_v_tex.eval(mi.Point1f(uv.y)))
+    return code
 
 
 # ----------------------------------------------------------------------------- PyTorch

@@ -13,10 +13,9 @@ from __future__ import annotations
 
 import torch
 
-from pica_mi.pva.mlp import MLPSpec
+from pica_mi.pva.mlp import MLPSpec, torch_forward
 from pica_mi.pva.mlp import backward as mlp_backward
 from pica_mi.pva.mlp import forward as mlp_forward
-from pica_mi.pva.mlp import torch_forward
 
 
 def aggregate_drjit(mode: str, feats: list, cams: list, w, cf_spec: MLPSpec | None,

@@ -15,7 +15,8 @@ backward (``mlp_backend="fused"``), 64 samples per ray.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
+from dataclasses import field as _default
 
 from pica_mi.pva.encoding import encoded_size
 from pica_mi.pva.mlp import MLPSpec
@@ -60,13 +61,13 @@ class PVAFieldConfig:
             raise ValueError("n_views and feature_channels must be >= 1")
 
     @classmethod
-    def paper(cls) -> "PVAFieldConfig":
+    def paper(cls) -> PVAFieldConfig:
         return cls(n_views=2, feature_channels=64, aggregation="camera_summarized",
                    cf_hidden=(128,), cf_out=64, n_frequencies=10, hidden=(256,) * 8,
                    skips=(5,), mlp_backend="coopvec")
 
     @classmethod
-    def small(cls) -> "PVAFieldConfig":
+    def small(cls) -> PVAFieldConfig:
         return cls()
 
     @property
@@ -124,12 +125,12 @@ class GlobalCodeFieldConfig:
             raise ValueError(f"density_activation must be one of {DENSITY_ACTIVATIONS}")
 
     @classmethod
-    def paper(cls) -> "GlobalCodeFieldConfig":
+    def paper(cls) -> GlobalCodeFieldConfig:
         return cls(code_size=64, n_frequencies=10, hidden=(256,) * 8, skips=(5,),
                    mlp_backend="coopvec")
 
     @classmethod
-    def small(cls) -> "GlobalCodeFieldConfig":
+    def small(cls) -> GlobalCodeFieldConfig:
         return cls()
 
     def radiance_spec(self) -> MLPSpec:
@@ -149,23 +150,23 @@ class VolumeConfig:
     min_transmittance: float = 0.0     # > 0: stop a ray once its transmittance drops below
 
     @classmethod
-    def paper(cls) -> "VolumeConfig":
+    def paper(cls) -> VolumeConfig:
         return cls(n_samples=128)
 
     @classmethod
-    def small(cls) -> "VolumeConfig":
+    def small(cls) -> VolumeConfig:
         return cls(n_samples=64)
 
 
 @dataclass
 class PVAConfig:
-    field: PVAFieldConfig = field(default_factory=PVAFieldConfig.small)
-    volume: VolumeConfig = field(default_factory=VolumeConfig.small)
+    field: PVAFieldConfig = _default(default_factory=PVAFieldConfig.small)
+    volume: VolumeConfig = _default(default_factory=VolumeConfig.small)
 
     @classmethod
-    def paper(cls) -> "PVAConfig":
+    def paper(cls) -> PVAConfig:
         return cls(PVAFieldConfig.paper(), VolumeConfig.paper())
 
     @classmethod
-    def small(cls) -> "PVAConfig":
+    def small(cls) -> PVAConfig:
         return cls(PVAFieldConfig.small(), VolumeConfig.small())

@@ -51,7 +51,7 @@ class Field(ABC):
         with dr.suspend_grad():
             return self.eval(x, d, active)
 
-    def adjoint(self) -> "FieldAdjoint | None":
+    def adjoint(self) -> FieldAdjoint | None:
         """The fused backward of this field's current state, or None for the generic path."""
         return None
 

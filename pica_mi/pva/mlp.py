@@ -226,6 +226,10 @@ def coopvec_network(flat, spec: MLPSpec, offset: int = 0):
     plan = spec.plan()
 
     def run(x: list) -> list:
+        # width-1 inputs (a global code) must be broadcast before they enter a cooperative
+        # vector: its adjoint does not reduce gradients of broadcast inputs
+        n = max(dr.width(v) for v in x)
+        x = [v if dr.width(v) == n else v + dr.zeros(mi.Float, n) for v in x]
         h = list(x)
         for k, p in enumerate(plan):
             inp = h + list(x) if p.skip else h

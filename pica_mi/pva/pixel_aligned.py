@@ -13,8 +13,8 @@ radiance network N on ``[phi(X), f_X]`` (plus ``phi_dir(d)`` when view dependent
   parameters (``mi.traverse`` names under ``integrator.field.``): ``weights`` (P,),
   ``features`` (n, h, w, C) (both differentiable), ``projections`` (n * 12,) row-major
   (3, 4) matrices, ``camera_codes`` (n * 7,). With ``mlp_backend="fused"`` the backward is
-  hand-written (:meth:`PixelAlignedField.adjoint`); with ``"coopvec"`` Dr.Jit's AD
-  differentiates :meth:`PixelAlignedField.eval`.
+  hand-written (:meth:`PixelAlignedField.adjoint`); with ``"coopvec"`` (or ``fused_backward=False``)
+  Dr.Jit's AD differentiates :meth:`PixelAlignedField.eval`.
 """
 from __future__ import annotations
 
@@ -26,8 +26,14 @@ from pica_mi.pva.aggregation import aggregate_backward, aggregate_drjit
 from pica_mi.pva.config import CAMERA_CODE_SIZE, PVAFieldConfig
 from pica_mi.pva.encoding import encode_drjit
 from pica_mi.pva.field import Field, FieldAdjoint
-from pica_mi.pva.mlp import (MLPParams, backward, coopvec_network, forward, weights_as_ad_scalars,
-                             weights_as_scalars)
+from pica_mi.pva.mlp import (
+    MLPParams,
+    backward,
+    coopvec_network,
+    forward,
+    weights_as_ad_scalars,
+    weights_as_scalars,
+)
 
 
 class PixelAlignedParams(nn.Module):
@@ -57,6 +63,23 @@ def reduce_mode():
     return dr.ReduceMode.Expand if mi.variant().startswith("llvm") else dr.ReduceMode.Auto
 
 
+def reduce_lanes(acc: list):
+    """(len(acc),) Float: each per-lane accumulator summed over its lanes, moved as 4-vectors
+    (a quarter of the scatter operations) and reduced with :func:`reduce_mode`."""
+    import drjit as dr
+    import mitsuba as mi
+
+    P = len(acc)
+    n = dr.width(acc[0]) if acc else 0
+    packets = (P + 3) // 4
+    padded = list(acc) + [dr.zeros(mi.Float, n)] * (4 * packets - P)
+    total = dr.zeros(mi.Float, 4 * packets)
+    zero, mode = dr.zeros(mi.UInt32, n), reduce_mode()
+    for k in range(packets):
+        dr.scatter_add(total, mi.Vector4f(*padded[4 * k:4 * k + 4]), zero + k, mode=mode)
+    return total if 4 * packets == P else dr.gather(mi.Float, total, dr.arange(mi.UInt32, P))
+
+
 def output_activations(raw: list, density_activation: str, density_bias: float):
     """(sigma, [r, g, b]) from the network's 4 raw outputs."""
     import drjit as dr
@@ -66,7 +89,9 @@ def output_activations(raw: list, density_activation: str, density_bias: float):
     if density_activation == "relu":
         sigma = dr.maximum(a, 0.0)
     else:
-        sigma = dr.maximum(a, 0.0) + dr.log1p(dr.exp(-dr.abs(a)))
+        # softplus, linear above 20 like torch's; no abs/max kink, so that Dr.Jit's AD gives
+        # the right derivative (1/2) at a == 0, which dead ReLUs and a zero bias produce
+        sigma = dr.select(a > 20.0, a, dr.log(1.0 + dr.exp(dr.minimum(a, 20.0))))
     return sigma, rgb
 
 
@@ -86,7 +111,8 @@ def output_adjoint(raw: list, rgb: list, d_sigma, d_rgb: list, density_activatio
 
 class BilinearTaps:
     """The four texels and weights of a bilinear lookup of n feature maps stored as one flat
-    (n, h, w, C) array, at pixel coordinates (u, v) of view ``view``."""
+    (n, h, w, C) array, at pixel coordinates (u, v) of view ``view``. With C a multiple of 4
+    the channels move as 4-vectors (packet gathers and scatters: 4x fewer memory ops)."""
 
     def __init__(self, u, v, view: int, h: int, w: int, C: int):
         import drjit as dr
@@ -98,38 +124,48 @@ class BilinearTaps:
         y0 = dr.minimum(mi.UInt32(dr.floor(y)), h - 2)
         fx, fy = x - mi.Float(x0), y - mi.Float(y0)
         row = (y0 + view * h) * w + x0
-        self.index = [row * C, (row + 1) * C, (row + w) * C, (row + w + 1) * C]
+        self.texel = [row, row + 1, row + w, row + w + 1]
         self.weight = [(1.0 - fx) * (1.0 - fy), fx * (1.0 - fy), (1.0 - fx) * fy, fx * fy]
         self.C = C
+        self.packets = C // 4 if C % 4 == 0 else 0
 
     def sample(self, source) -> list:
         import drjit as dr
         import mitsuba as mi
 
-        out = []
-        for c in range(self.C):
-            acc = None
-            for i, wt in zip(self.index, self.weight):
-                v = wt * dr.gather(mi.Float, source, i + c)
-                acc = v if acc is None else acc + v
-            out.append(acc)
+        out = [None] * self.C
+        for t, wt in zip(self.texel, self.weight):
+            if self.packets:
+                vals = []
+                for k in range(self.packets):
+                    vals += list(dr.gather(mi.Vector4f, source, t * self.packets + k))
+            else:
+                vals = [dr.gather(mi.Float, source, t * self.C + c) for c in range(self.C)]
+            out = [wt * v if o is None else dr.fma(wt, v, o) for o, v in zip(out, vals)]
         return out
 
     def scatter_grad(self, target, grad: list, active) -> None:
         import drjit as dr
+        import mitsuba as mi
 
-        for c, g in enumerate(grad):
-            for i, wt in zip(self.index, self.weight):
-                dr.scatter_add(target, wt * g, i + c, active)
+        for t, wt in zip(self.texel, self.weight):
+            if self.packets:
+                for k in range(self.packets):
+                    g = mi.Vector4f(*(wt * v for v in grad[4 * k:4 * k + 4]))
+                    dr.scatter_add(target, g, t * self.packets + k, active)
+            else:
+                for c, g in enumerate(grad):
+                    dr.scatter_add(target, wt * g, t * self.C + c, active)
 
 
 class PixelAlignedField(Field):
     """Pixel-aligned radiance field; see the module docstring for its parameters."""
 
-    def __init__(self, cfg: PVAFieldConfig):
+    def __init__(self, cfg: PVAFieldConfig, fused_backward: bool = True):
         import mitsuba as mi
 
         self.cfg = cfg
+        self.fused_backward = fused_backward  # False: Dr.Jit's AD even for "fused" networks
         self.spec = cfg.radiance_spec()
         self.cf_spec = cfg.cf_spec()
         self.cf_offset = self.spec.n_weights
@@ -176,6 +212,12 @@ class PixelAlignedField(Field):
         self._cams = weights_as_scalars(self.camera_codes) \
             if cfg.aggregation == "camera_summarized" else []
         self._scalars = weights_as_scalars(self.weights) if cfg.mlp_backend == "fused" else None
+        self._nets = None
+        if cfg.mlp_backend == "coopvec":
+            # packed here, outside any loop, and differentiably: gradients reach `weights`
+            cf_net = coopvec_network(self.weights, self.cf_spec, self.cf_offset) \
+                if self.cf_spec is not None else None
+            self._nets = (coopvec_network(self.weights, self.spec), cf_net)
 
     # ---------------------------------------------------------------- evaluation
     def _taps(self, x) -> list:
@@ -222,12 +264,9 @@ class PixelAlignedField(Field):
         """Differentiable by Dr.Jit's AD w.r.t. ``weights`` and ``features``."""
         import mitsuba as mi
 
-        cf_net = net = None
-        if self.cfg.mlp_backend == "coopvec":
-            net = coopvec_network(self.weights, self.spec)
-            if self.cf_spec is not None:
-                cf_net = coopvec_network(self.weights, self.cf_spec, self.cf_offset)
-            w = None
+        cf_net = net = w = None
+        if self._nets is not None:
+            net, cf_net = self._nets
         else:
             w = weights_as_ad_scalars(self.weights)
         sigma, rgb, _ = self._evaluate(x, d, w, self.features.array, False, cf_net, net)
@@ -243,7 +282,9 @@ class PixelAlignedField(Field):
         return sigma, mi.Color3f(*rgb)
 
     def adjoint(self):
-        return _PixelAlignedAdjoint(self) if self._scalars is not None else None
+        if self._scalars is None or not self.fused_backward:
+            return None
+        return _PixelAlignedAdjoint(self)
 
 
 class _PixelAlignedAdjoint(FieldAdjoint):
@@ -294,13 +335,9 @@ class _PixelAlignedAdjoint(FieldAdjoint):
         import mitsuba as mi
 
         f = self.field
-        n = dr.width(acc[0]) if acc else 0
-        grad_w = dr.zeros(mi.Float, f.cfg.n_weights)
-        zero = dr.zeros(mi.UInt32, n)
-        mode = reduce_mode()
-        for k, a in enumerate(acc):
-            dr.scatter_add(grad_w, a, zero + k, mode=mode)
-        if dr.grad_enabled(f.weights):
-            dr.accum_grad(f.weights, grad_w)
-        if dr.grad_enabled(f.features):
-            dr.accum_grad(f.features, mi.TensorXf(self.grad_features, f.features.shape))
+        grad_w = reduce_lanes(acc)
+        with dr.resume_grad():
+            if dr.grad_enabled(f.weights):
+                dr.accum_grad(f.weights, grad_w)
+            if dr.grad_enabled(f.features):
+                dr.accum_grad(f.features, mi.TensorXf(self.grad_features, f.features.shape))

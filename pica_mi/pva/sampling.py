@@ -10,14 +10,24 @@ and any later render with the same seed see exactly the same samples.
 from __future__ import annotations
 
 import numpy as np
-import torch
 
 
-def jitter_drjit(pixel, i, seed: int):
-    """Float in [0, 1): TEA hash of the pixel index and ``i + 65536 seed``."""
+def seed_offset(seed: int):
+    """The per-render part of the jitter hash as an opaque UInt32, so that a new seed (every
+    training step) reuses the compiled kernels."""
+    import drjit as dr
     import mitsuba as mi
 
-    return mi.sample_tea_float32(mi.UInt32(pixel), mi.UInt32(i) + mi.UInt32(seed * 65536 % 2**32))
+    return dr.opaque(mi.UInt32, int(seed) * 65536 % 2**32)
+
+
+def jitter_drjit(pixel, i, seed):
+    """Float in [0, 1): TEA hash of the pixel index and ``i + 65536 seed``; ``seed`` an int or
+    :func:`seed_offset`'s value."""
+    import mitsuba as mi
+
+    offset = seed_offset(seed) if isinstance(seed, int) else seed
+    return mi.sample_tea_float32(mi.UInt32(pixel), mi.UInt32(i) + offset)
 
 
 def jitter_numpy(pixels, n_samples: int, seed: int) -> np.ndarray:
@@ -44,8 +54,10 @@ def box_span_drjit(o, d):
     return t0, t1, t1 > t0
 
 
-def box_span_torch(o: torch.Tensor, d: torch.Tensor):
-    """o, d (N, 3) -> t0 (N,), t1 (N,), hit (N,) bool."""
+def box_span_torch(o, d):
+    """o, d (N, 3) torch tensors -> t0 (N,), t1 (N,), hit (N,) bool."""
+    import torch
+
     inv = 1.0 / d
     a, b = (-1.0 - o) * inv, (1.0 - o) * inv
     lo, hi = torch.minimum(a, b), torch.maximum(a, b)
@@ -54,8 +66,10 @@ def box_span_torch(o: torch.Tensor, d: torch.Tensor):
     return t0, t1, t1 > t0
 
 
-def sample_positions_torch(t0: torch.Tensor, t1: torch.Tensor, u: torch.Tensor):
-    """t0, t1 (N,), u (N, n_s) -> t (N, n_s), delta (N, n_s)."""
+def sample_positions_torch(t0, t1, u):
+    """t0, t1 (N,), u (N, n_s) torch tensors -> t (N, n_s), delta (N, n_s)."""
+    import torch
+
     n = u.shape[1]
     step = ((t1 - t0) / n)[:, None]
     i = torch.arange(n, dtype=u.dtype)[None]

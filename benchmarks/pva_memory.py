@@ -1,0 +1,139 @@
+"""Peak memory of one PVA training step (render ``--rays`` rays of the pixel-aligned field,
+photometric loss, backward into weights, feature maps, background and colour correction) at
+n_s = 64, 128, 256 samples per ray: the ``pica_volume`` integrator, whose replay backward keeps
+no sample alive, next to the PyTorch reference, whose autograd keeps every sample's
+activations.
+
+Each measurement runs in a fresh process: after a warm-up step (which compiles the kernels)
+the peak resident set is reset (``/proc/self/clear_refs``), and the step's peak RSS above the
+RSS before it is reported, with Dr.Jit's own allocation watermark for ours.
+
+Usage: python benchmarks/pva_memory.py [--rays 1024] [--samples 64,128,256] [--json PATH]
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+from _result import write_result
+
+
+def _status_kb(field: str) -> int:
+    for line in Path("/proc/self/status").read_text().splitlines():
+        if line.startswith(field + ":"):
+            return int(line.split()[1])
+    raise RuntimeError(f"{field} not in /proc/self/status")
+
+
+def child(kind: str, rays: int, samples: int) -> dict:
+    sys.argv = [sys.argv[0], "--rays", str(rays), "--samples", str(samples)]
+    import numpy as np
+    import torch
+
+    import pica_mi
+
+    pica_mi.set_variant()
+    import drjit as dr
+
+    from pica_mi.capture.camera import Camera
+    from pica_mi.pva.cameras import camera_rays
+    from pica_mi.pva.config import PVAFieldConfig, VolumeConfig
+    from pica_mi.pva.pixel_aligned import PixelAlignedField, PixelAlignedParams
+    from pica_mi.pva.reference_torch import pixel_aligned_field_torch, render_rays_torch
+    from pica_mi.pva.renderer import VolumeRenderer, pixel_aligned_inputs
+    from pica_mi.pva.sampling import jitter_numpy
+
+    torch.manual_seed(0)
+    cfg = PVAFieldConfig.small()
+    volume = VolumeConfig(n_samples=samples)
+    size = 128
+
+    def camera(name, yaw):
+        eye = 600.0 * np.array([np.sin(yaw), 0.1, np.cos(yaw)])
+        return Camera.look_at(name, eye, [0, 0, 0], [0, 1, 0], 34.0, size, size)
+
+    target, conds, pose = camera("t", 0.25), [camera("a", -0.6), camera("b", 0.6)], np.eye(4)[:3]
+    params = PixelAlignedParams(cfg)
+    features = torch.randn(2, cfg.feature_channels, 64, 64, requires_grad=True)
+    background = torch.rand(size, size, 3, requires_grad=True)
+    gain, bias = torch.ones(3, requires_grad=True), torch.zeros(3, requires_grad=True)
+    pixels = np.sort(np.random.default_rng(0).choice(size * size, rays, replace=False))
+    goal = torch.rand(rays, 3)
+
+    if kind == "ours":
+        renderer = VolumeRenderer(lambda: PixelAlignedField(cfg), volume, target)
+
+        def step():
+            diff, const = pixel_aligned_inputs(params, features, conds, pose, volume)
+            img = renderer.render(target, pose, diff, const, background, gain, bias,
+                                  pixels=pixels, seed=1)
+            ((img[:, 0, :3] - goal) ** 2).sum().backward()
+            dr.sync_thread()
+    else:
+        _, const = pixel_aligned_inputs(params, features, conds, pose, volume)
+        proj = torch.tensor(const["projections"]).reshape(2, 3, 4)
+        codes = torch.tensor(const["camera_codes"]).reshape(2, 7)
+        o, d = camera_rays(target, pose, volume, pixels)
+        o, d = torch.tensor(o, dtype=torch.float32), torch.tensor(d, dtype=torch.float32)
+        u = torch.tensor(jitter_numpy(pixels, samples, 1))
+
+        def step():
+            out = render_rays_torch(
+                lambda x, dd: pixel_aligned_field_torch(params, x, dd, features, proj, codes),
+                o, d, u, background.reshape(-1, 3)[torch.as_tensor(pixels)], gain, bias)
+            ((out[:, :3] - goal) ** 2).sum().backward()
+
+    step()  # compiles the kernels
+    dr.flush_malloc_cache()
+    dr.detail.malloc_clear_statistics()
+    Path("/proc/self/clear_refs").write_text("5")
+    base = _status_kb("VmRSS")
+    step()
+    peak = _status_kb("VmHWM")
+    watermark = dr.detail.malloc_watermark(dr.JitBackend.LLVM) if kind == "ours" else 0
+    return {"kind": kind, "samples": samples, "rays": rays, "baseline_mb": base / 1024,
+            "step_peak_mb": (peak - base) / 1024, "drjit_watermark_mb": watermark / 2**20}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--rays", type=int, default=1024)
+    ap.add_argument("--samples", default="64,128,256")
+    ap.add_argument("--json", default=None)
+    ap.add_argument("--child", default=None, help=argparse.SUPPRESS)
+    args = ap.parse_args()
+    if args.child:
+        print(json.dumps(child(args.child, args.rays, int(args.samples))))
+        return
+
+    rows = []
+    for n in [int(v) for v in args.samples.split(",")]:
+        for kind in ("ours", "torch"):
+            done = subprocess.run([sys.executable, __file__, "--child", kind, "--rays",
+                                   str(args.rays), "--samples", str(n)], check=False,
+                                  capture_output=True,
+                                  text=True, timeout=1800)
+            if done.returncode != 0:
+                raise SystemExit(f"pva_memory: child {kind} n_s={n} failed:\n{done.stderr[-2000:]}")
+            rows.append(json.loads(done.stdout.strip().splitlines()[-1]))
+    print(f"PVA training step, {args.rays} rays, small pixel-aligned field: peak memory above "
+          f"the step's starting RSS (load average {os.getloadavg()[0]:.2f})")
+    print("  n_s   ours RSS (Dr.Jit watermark)   PyTorch RSS")
+    by = {(r["kind"], r["samples"]): r for r in rows}
+    for n in sorted({r["samples"] for r in rows}):
+        o, t = by[("ours", n)], by[("torch", n)]
+        print(f"  {n:4d}   {o['step_peak_mb']:7.1f} MB ({o['drjit_watermark_mb']:6.1f} MB)"
+              f"        {t['step_peak_mb']:7.1f} MB")
+    n_max = max(r["samples"] for r in rows)
+    write_result(args.json, "pva_memory",
+                 f"PVA training step peak memory at n_s={n_max}, {args.rays} rays (ours vs PyTorch)",
+                 by[("ours", n_max)]["step_peak_mb"], by[("torch", n_max)]["step_peak_mb"],
+                 unit="MB", target="flat in n_s", rows=rows)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,146 @@
+"""The bridge from PyTorch to the ``pica_volume`` integrator: one ``dr.wrap`` per render.
+
+:class:`VolumeRenderer` owns one Mitsuba scene per batch element (``slot``): the
+``pica_volume`` integrator with a field of its own and a sensor moved to whichever capture
+camera is rendered. Mitsuba replays the scene in the backward pass, so renders whose
+gradients are pending together need different slots (as for PiCA's raster path).
+
+:func:`pixel_aligned_inputs` turns the pixel-aligned field's torch parameters, the feature
+maps of the conditioning views (the feature extractor's output, (n, C, h, w)) and their
+cameras into the field's parameters; :func:`global_code_inputs` does the same for cNeRF.
+"""
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import numpy as np
+import torch
+
+from pica_mi.capture.conventions import mitsuba_perspective_params
+from pica_mi.pva.cameras import camera_code, volume_projection, world_to_volume
+from pica_mi.pva.config import VolumeConfig
+from pica_mi.render.sensors import sensor_dict
+
+
+def pixel_aligned_inputs(params, features: torch.Tensor, cond_cameras, cond_head_pose,
+                         volume: VolumeConfig):
+    """(differentiable torch inputs, constant numpy inputs) of a :class:`PixelAlignedField`.
+
+    ``params`` :class:`PixelAlignedParams`; ``features`` (n, C, h, w) from the conditioning
+    images of ``cond_cameras`` (n capture cameras) taken at head pose ``cond_head_pose``."""
+    n, _, h, w = features.shape
+    if len(cond_cameras) != n:
+        raise ValueError(f"{n} feature maps but {len(cond_cameras)} conditioning cameras")
+    proj = np.concatenate([volume_projection(c, cond_head_pose, volume, (w, h)).ravel()
+                           for c in cond_cameras])
+    codes = np.concatenate([camera_code(c, cond_head_pose, volume) for c in cond_cameras])
+    diff = {"weights": params.flat_weights(),
+            "features": features.permute(0, 2, 3, 1).contiguous()}
+    return diff, {"projections": proj.astype(np.float32), "camera_codes": codes.astype(np.float32)}
+
+
+def global_code_inputs(params, code: torch.Tensor | None = None):
+    """(differentiable torch inputs, constant inputs) of a :class:`GlobalCodeField`."""
+    return {"weights": params.flat_weights(), "code": params.code if code is None else code}, {}
+
+
+class _Slot:
+    def __init__(self, scene, params, field):
+        self.scene, self.params, self.field = scene, params, field
+
+
+class VolumeRenderer:
+    """(H, W, 4) = [gain (I_rgb + (1 - I_alpha) I_bg) + bias, I_alpha] of a field, from a
+    capture camera, differentiable w.r.t. every torch input.
+
+    ``make_field()`` builds the field of a new slot; ``camera`` fixes the film size;
+    cameras must be undistorted pinholes with square pixels (Mitsuba's ``perspective``)."""
+
+    def __init__(self, make_field: Callable, volume: VolumeConfig, camera):
+        self.make_field = make_field
+        self.volume = volume
+        self.size = (camera.width, camera.height)
+        self._camera0 = camera
+        self._slots: list[_Slot] = []
+
+    def _new_slot(self) -> _Slot:
+        import mitsuba as mi
+
+        v = self.volume
+        scene = mi.load_dict({
+            "type": "scene",
+            "integrator": {"type": "pica_volume", "n_samples": int(v.n_samples),
+                           "stratified": bool(v.stratified),
+                           "min_transmittance": float(v.min_transmittance)},
+            "sensor": sensor_dict(self._camera0),
+        })
+        field = self.make_field()
+        scene.integrator().set_field(field)
+        return _Slot(scene, mi.traverse(scene), field)
+
+    def slot(self, index: int = 0) -> _Slot:
+        while len(self._slots) <= index:
+            self._slots.append(self._new_slot())
+        return self._slots[index]
+
+    def _set_camera(self, params, camera, head_pose) -> None:
+        import mitsuba as mi
+
+        if (camera.width, camera.height) != self.size:
+            raise ValueError(f"camera {camera.id} is {camera.width}x{camera.height}; this renderer "
+                             f"renders {self.size[0]}x{self.size[1]}")
+        if camera.has_distortion:
+            raise ValueError(f"camera {camera.id} has lens distortion: undistort the capture "
+                             "images first")
+        p = mitsuba_perspective_params(camera)
+        params["sensor.to_world"] = mi.Transform4f(p["to_world"].tolist())
+        W, _ = self.size
+        params["sensor.x_fov"] = float(np.degrees(2 * np.arctan(0.5 * W / camera.fx)))
+        params["sensor.principal_point_offset_x"] = p["principal_point_offset_x"]
+        params["sensor.principal_point_offset_y"] = p["principal_point_offset_y"]
+        M = world_to_volume(head_pose, self.volume).astype(np.float32)
+        params["integrator.to_volume"] = mi.Float(M.ravel())
+
+    def render(self, camera, head_pose, field_inputs: dict, constants: dict | None = None,
+               background: torch.Tensor | None = None, gain: torch.Tensor | None = None,
+               bias: torch.Tensor | None = None, pixels=None, seed: int = 0,
+               slot: int = 0) -> torch.Tensor:
+        """Render ``camera`` (capture camera, world frame) of the head at ``head_pose``.
+
+        ``field_inputs`` torch tensors for the field's differentiable parameters and
+        ``constants`` numpy arrays for the others (see :func:`pixel_aligned_inputs`);
+        ``background`` (H, W, 3) or (3,); ``gain``, ``bias`` (3,); ``pixels`` flat pixel
+        indices (N,) to render only those (output (N, 1, 4)); ``seed`` the jitter."""
+        import drjit as dr
+        import mitsuba as mi
+
+        target = self.slot(slot)
+        params = target.params
+        self._set_camera(params, camera, head_pose)
+        for name, value in (constants or {}).items():
+            params[f"integrator.field.{name}"] = mi.Float(np.asarray(value, np.float32).ravel())
+        params["integrator.pixels"] = mi.UInt32(np.zeros(0, np.uint32) if pixels is None else
+                                                np.asarray(pixels, dtype=np.uint32))
+        if background is None:
+            background = torch.zeros(1, 1, 3)
+        elif background.ndim == 1:
+            background = background.reshape(1, 1, 3)
+        gain = torch.ones(3) if gain is None else gain
+        bias = torch.zeros(3) if bias is None else bias
+        names = list(field_inputs)
+        kinds = {n: isinstance(params[f"integrator.field.{n}"], mi.TensorXf) for n in names}
+        scene = target.scene
+
+        @dr.wrap(source="torch", target="drjit")
+        def _render(bg, g, b, *tensors):
+            params["integrator.background"] = bg
+            params["integrator.gain"] = mi.Float(g.array)
+            params["integrator.bias"] = mi.Float(b.array)
+            for n, t in zip(names, tensors):
+                params[f"integrator.field.{n}"] = t if kinds[n] else mi.Float(t.array)
+            params.update()
+            return mi.render(scene, params, seed=seed)
+
+        # dr.wrap converts plain tensors only: pass views of nn.Parameters
+        tensors = [t.view_as(t) for t in field_inputs.values()]
+        return _render(background.contiguous(), gain.view_as(gain), bias.view_as(bias), *tensors)

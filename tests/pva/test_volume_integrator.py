@@ -1,0 +1,230 @@
+"""The ``pica_volume`` integrator with the pixel-aligned field: the same images as the PyTorch
+reference, the same gradients (fused and generic backward, every aggregation), gradients that
+match finite differences, pixel subsets, batch slots, and backward memory that does not grow
+with the number of samples."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from tests.pva.conftest import H, PixelAlignedScene, W, tiny_field_config
+
+pytestmark = pytest.mark.usefixtures("variant")
+
+
+def _rel(a, b):
+    return float((a - b).abs().max() / b.abs().max().clamp(min=1e-12))
+
+
+@pytest.mark.parametrize("aggregation", ["concat", "mean", "camera_summarized"])
+def test_forward_matches_torch_reference(aggregation):
+    s = PixelAlignedScene(tiny_field_config(aggregation))
+    with torch.no_grad():
+        ours, ref = s.render(), s.reference()
+    assert ours.shape == (H, W, 4)
+    assert 0.2 < float(ref[..., 3].max()) < 1.0 and float(ref[..., 3].min()) == 0.0
+    np.testing.assert_allclose(ours.numpy(), ref.numpy(), atol=2e-5)
+
+
+@pytest.mark.parametrize("aggregation,fused,extra", [
+    ("camera_summarized", True, {}), ("camera_summarized", False, {}),
+    ("concat", True, {"feature_channels": 3, "view_dependent": True, "include_input": True}),
+    ("mean", False, {"density_activation": "relu"})])
+def test_gradients_match_torch_reference(aggregation, fused, extra, loss_weights):
+    """4 feature channels move as packets, 3 one by one."""
+    s = PixelAlignedScene(tiny_field_config(aggregation, **extra), fused=fused)
+    (s.render() * loss_weights).sum().backward()
+    ours = s.grads()
+    s.zero_grad()
+    (s.reference() * loss_weights).sum().backward()
+    ref = s.grads()
+    for key in ours:
+        assert float(ref[key].abs().max()) > 0, key
+        # a ReLU input within rounding of 0 may flip between implementations: 1e-3
+        assert _rel(ours[key], ref[key]) < 1e-3, key
+
+
+def test_fused_and_generic_backward_agree(loss_weights):
+    grads = []
+    for fused in (True, False):
+        s = PixelAlignedScene(tiny_field_config("camera_summarized"), fused=fused)
+        (s.render() * loss_weights).sum().backward()
+        grads.append(s.grads())
+    for key in grads[0]:
+        assert _rel(grads[0][key], grads[1][key]) < 1e-5, key
+
+
+def test_coopvec_backend_matches_torch_reference(loss_weights):
+    s = PixelAlignedScene(tiny_field_config("camera_summarized", mlp_backend="coopvec",
+                                            hidden=(8, 8), skips=(1,)))
+    img = s.render()
+    np.testing.assert_allclose(img.detach().numpy(), s.reference().detach().numpy(), atol=2e-5)
+    (img * loss_weights).sum().backward()
+    ours = s.grads()
+    s.zero_grad()
+    (s.reference() * loss_weights).sum().backward()
+    for key, ref in s.grads().items():
+        assert _rel(ours[key], ref) < 1e-3, key
+
+
+def test_gradients_match_finite_differences(loss_weights):
+    """Central differences in float32 of a few of the largest-gradient entries of the field's
+    weights, the feature maps, the background and the gain."""
+    s = PixelAlignedScene(tiny_field_config("camera_summarized"), n_samples=10)
+    (s.render() * loss_weights).sum().backward()
+
+    def loss():  # summed in float64: float32 sums would drown the differences
+        with torch.no_grad():
+            return float((s.render().double() * loss_weights.double()).sum())
+
+    flat_params = list(s.params.parameters())
+    # the image is linear in the background and gain, smooth in the features
+    checks = [("features", s.features, 5e-2), ("background", s.background, 0.1),
+              ("gain", s.gain, 0.1)] + [("weights", p, 1e-2) for p in flat_params[:2]]
+    for name, t, eps in checks:
+        g = t.grad.reshape(-1).clone()
+        for i in torch.argsort(g.abs(), descending=True)[:2].tolist():
+            with torch.no_grad():
+                old = t.reshape(-1)[i].item()
+                t.view(-1)[i] = old + eps
+                up = loss()
+                t.view(-1)[i] = old - eps
+                down = loss()
+                t.view(-1)[i] = old
+            fd = (up - down) / (2 * eps)
+            assert fd == pytest.approx(float(g[i]), rel=3e-2, abs=3e-3 * float(g.abs().max())), \
+                (name, i, fd, float(g[i]))
+
+
+def test_pixel_subset_and_batch_slots(loss_weights):
+    s = PixelAlignedScene(tiny_field_config("mean"))
+    pixels = np.array([3, 40, 41, 100, 150, 191])
+    full = s.render()
+    sub = s.render(pixels=pixels, slot=1)
+    assert sub.shape == (len(pixels), 1, 4)
+    np.testing.assert_allclose(sub.detach().numpy()[:, 0], full.detach().reshape(-1, 4).numpy()[pixels],
+                               atol=1e-6)
+    w = loss_weights.reshape(-1, 4)
+    # both renders' gradients pending at once: each slot replays its own state
+    ((full.reshape(-1, 4)[pixels] * w[pixels]).sum() + (sub[:, 0] * w[pixels]).sum()).backward()
+    both = s.grads()
+    s.zero_grad()
+    (2 * (s.reference(pixels=pixels)[:, 0] * w[pixels]).sum()).backward()
+    for key, ref in s.grads().items():
+        if key == "gain" or key == "bias" or float(ref.abs().max()) > 0:
+            assert _rel(both[key], ref) < 1e-3, key
+
+
+def test_backward_without_cached_totals_replays_the_forward_seed(loss_weights):
+    """The backward pass reuses the forward's totals; without them (cleared here) it marches a
+    primal pass again, with the jitter of the forward render, not Mitsuba's gradient seed."""
+    grads = []
+    for clear in (False, True):
+        s = PixelAlignedScene(tiny_field_config("mean"))
+        img = s.render(seed=11)
+        if clear:
+            s.renderer.slot(0).scene.integrator()._totals.clear()
+        (img * loss_weights).sum().backward()
+        grads.append(s.grads())
+    s.zero_grad()
+    (s.reference(seed=11) * loss_weights).sum().backward()
+    for key, ref in s.grads().items():
+        assert _rel(grads[0][key], grads[1][key]) < 1e-6, key
+        assert _rel(grads[1][key], ref) < 1e-3, key
+
+
+def test_early_termination_is_replayed_consistently(loss_weights):
+    """With min_transmittance the march stops early; the replay stops at the same sample, so
+    both backward paths agree, and the image differs from the exact one by at most the
+    transmittance left behind (times the largest colour, < gain + bias)."""
+    imgs, grads = [], []
+    for fused in (True, False):
+        s = PixelAlignedScene(tiny_field_config("mean", density_bias=2.0), fused=fused,
+                              min_transmittance=0.2)
+        img = s.render()
+        (img * loss_weights).sum().backward()
+        imgs.append(img.detach())
+        grads.append(s.grads())
+    with torch.no_grad():
+        exact = s.reference()
+    assert float((imgs[0] - exact).abs().max()) > 1e-4  # some rays did stop early
+    assert float((imgs[0] - exact).abs().max()) < 0.2 * 1.2
+    for key in grads[0]:
+        assert _rel(grads[0][key], grads[1][key]) < 1e-5, key
+
+
+def test_replay_memory_does_not_grow_with_samples():
+    """Peak Dr.Jit memory of forward + backward at 8 and at 64 samples per ray: the replay
+    keeps no sample, so 8x the samples must not need noticeably more memory."""
+    import drjit as dr
+
+    peaks = []
+    for n in (8, 64):
+        s = PixelAlignedScene(tiny_field_config("camera_summarized"), n_samples=n)
+        s.render().sum()  # compile first, measure the second step
+        dr.sync_thread()
+        dr.flush_malloc_cache()
+        dr.detail.malloc_clear_statistics()
+        s.render().sum().backward()
+        dr.sync_thread()
+        peaks.append(dr.detail.malloc_watermark(dr.JitBackend.LLVM))
+    assert peaks[1] < 1.5 * peaks[0] + (1 << 20), peaks
+
+
+def test_new_seeds_cameras_and_poses_reuse_the_kernels():
+    """Jitter seed, camera, head pose, weights and the pixels rendered change every training
+    step: none of them may be baked into the kernels (a recompile costs seconds to minutes).
+    (Dr.Jit compiles one variant for arrays whose size is a multiple of its packet width and
+    one for the others, so the pixel count stays a multiple of 16 here.)"""
+    import drjit as dr
+
+    from tests.pva.conftest import HEAD_POSE, ring_camera
+
+    s = PixelAlignedScene(tiny_field_config("mean"))
+
+    def step(k):
+        s.target = ring_camera("t", 0.3 + 0.05 * k)
+        s.pose = HEAD_POSE.copy()
+        s.pose[:, 3] += [2.0 * k, -k, 0.5 * k]
+        with torch.no_grad():
+            s.params.radiance.layers[0].bias.add_(0.01)
+        pixels = np.random.default_rng(k).choice(W * H, 64, replace=False)
+        s.render(seed=k, pixels=pixels).sum().backward()
+
+    step(0)
+    step(1)
+    dr.set_flag(dr.JitFlag.KernelHistory, True)
+    try:
+        dr.kernel_history()  # clears it
+        launched = []
+        for k in (2, 3):
+            step(k)
+            launched.append([h for h in dr.kernel_history() if h["type"] == dr.KernelType.JIT])
+    finally:
+        dr.set_flag(dr.JitFlag.KernelHistory, False)
+    # every kernel of the later steps comes from the in-memory cache: nothing was recompiled
+    assert len(launched[1]) >= 2
+    assert all(h["cache_hit"] for h in launched[1]), [
+        (h["hash"], h["size"]) for h in launched[1] if not h["cache_hit"]]
+
+
+def test_plugin_errors_are_clear():
+    import mitsuba as mi
+
+    from pica_mi.pva.pixel_aligned import PixelAlignedField
+
+    scene = mi.load_dict({"type": "scene", "integrator": {"type": "pica_volume"},
+                          "sensor": {"type": "perspective",
+                                     "film": {"type": "hdrfilm", "width": 4, "height": 4}}})
+    integrator = scene.integrator()
+    with pytest.raises(RuntimeError, match="no field"):
+        integrator.render(scene, scene.sensors()[0])
+    integrator.set_field(PixelAlignedField(tiny_field_config("concat")))
+    params = mi.traverse(scene)
+    assert {"integrator.field.weights", "integrator.field.features", "integrator.background",
+            "integrator.gain", "integrator.bias"} <= set(params.keys())
+    params["integrator.field.weights"] = mi.Float([1.0, 2.0])
+    with pytest.raises(ValueError, match="weights given"):
+        params.update()
+    assert "n_samples" in type(integrator).__doc__ and "background" in type(integrator).__doc__
