@@ -8,7 +8,7 @@ cd "$(dirname "$0")/.."
 bash scripts/setup.sh
 OUT=${OUT:-out}
 MINUTES=${FIT_MINUTES:-5}
-ITERS=$((MINUTES * 560))   # about 9.5 steps/s on 2 cores; sets the learning-rate schedule
+ITERS=$((MINUTES * 330))   # about 5.5-6 steps/s on 2 cores (2 x 2 rays per pixel); sets the lr schedule
 PM=.venv/bin/pica-mi
 if [ ! -f "$OUT/capture/manifest.json" ]; then
   $PM synth --preset pica --out "$OUT/capture" --overwrite
