@@ -5,9 +5,8 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from pica_mi.capture.conventions import mitsuba_perspective_params
 from pica_mi.render.mesh import mitsuba_mesh, split_uv_seams
-from pica_mi.render.sensors import sensor_dict
+from pica_mi.render.sensors import move_perspective_sensor, sensor_dict
 
 BSDF_KEY = "avatar.bsdf"
 
@@ -71,21 +70,8 @@ class PiCARenderer:
         return self._slots[index]
 
     def set_camera(self, camera, slot: int = 0) -> None:
-        import mitsuba as mi
-
-        if (camera.width, camera.height) != self.size:
-            raise ValueError(f"camera {camera.id} is {camera.width}x{camera.height}; this renderer "
-                             f"renders {self.size[0]}x{self.size[1]}")
-        if camera.has_distortion:
-            raise ValueError(f"camera {camera.id} has lens distortion: undistort the capture "
-                             "images first")
-        p = mitsuba_perspective_params(camera)
         params = self.slot(slot).params
-        params["sensor.to_world"] = mi.Transform4f(p["to_world"].tolist())
-        W, H = self.size
-        params["sensor.x_fov"] = float(np.degrees(2 * np.arctan(0.5 * W / camera.fx)))
-        params["sensor.principal_point_offset_x"] = p["principal_point_offset_x"]
-        params["sensor.principal_point_offset_y"] = p["principal_point_offset_y"]
+        move_perspective_sensor(params, camera, self.size)
         params.update()
 
     def render(self, vertices_world: torch.Tensor, expression_map: torch.Tensor, decoder,

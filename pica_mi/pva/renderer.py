@@ -16,10 +16,9 @@ from collections.abc import Callable
 import numpy as np
 import torch
 
-from pica_mi.capture.conventions import mitsuba_perspective_params
 from pica_mi.pva.cameras import camera_code, volume_projection, world_to_volume
 from pica_mi.pva.config import VolumeConfig
-from pica_mi.render.sensors import sensor_dict
+from pica_mi.render.sensors import move_perspective_sensor, sensor_dict
 
 
 def pixel_aligned_inputs(params, features: torch.Tensor, cond_cameras, cond_head_pose,
@@ -86,18 +85,7 @@ class VolumeRenderer:
     def _set_camera(self, params, camera, head_pose) -> None:
         import mitsuba as mi
 
-        if (camera.width, camera.height) != self.size:
-            raise ValueError(f"camera {camera.id} is {camera.width}x{camera.height}; this renderer "
-                             f"renders {self.size[0]}x{self.size[1]}")
-        if camera.has_distortion:
-            raise ValueError(f"camera {camera.id} has lens distortion: undistort the capture "
-                             "images first")
-        p = mitsuba_perspective_params(camera)
-        params["sensor.to_world"] = mi.Transform4f(p["to_world"].tolist())
-        W, _ = self.size
-        params["sensor.x_fov"] = float(np.degrees(2 * np.arctan(0.5 * W / camera.fx)))
-        params["sensor.principal_point_offset_x"] = p["principal_point_offset_x"]
-        params["sensor.principal_point_offset_y"] = p["principal_point_offset_y"]
+        move_perspective_sensor(params, camera, self.size)
         M = world_to_volume(head_pose, self.volume).astype(np.float32)
         params["integrator.to_volume"] = mi.Float(M.ravel())
 

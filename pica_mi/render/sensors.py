@@ -61,3 +61,23 @@ def sensor_dict(camera, spp: int = 1, pixel_format: str = "rgba", rfilter: str =
         "to_world": mi.ScalarTransform4f(opencv_c2w(camera.R, camera.t).tolist()),
         **common,
     }
+
+
+def move_perspective_sensor(params, camera, size: tuple[int, int], key: str = "sensor") -> None:
+    """Point the traversed ``perspective`` sensor ``key`` of a scene (``params``, from
+    ``mi.traverse``) at ``camera`` without rebuilding the scene (no recompilation). The camera
+    must have the film's ``size`` (W, H), square pixels and no lens distortion."""
+    import mitsuba as mi
+    import numpy as np
+
+    if (camera.width, camera.height) != tuple(size):
+        raise ValueError(f"camera {camera.id} is {camera.width}x{camera.height}; this renderer "
+                         f"renders {size[0]}x{size[1]}")
+    if camera.has_distortion:
+        raise ValueError(f"camera {camera.id} has lens distortion: undistort the capture "
+                         "images first")
+    p = mitsuba_perspective_params(camera)
+    params[f"{key}.to_world"] = mi.Transform4f(p["to_world"].tolist())
+    params[f"{key}.x_fov"] = float(np.degrees(2 * np.arctan(0.5 * size[0] / camera.fx)))
+    params[f"{key}.principal_point_offset_x"] = p["principal_point_offset_x"]
+    params[f"{key}.principal_point_offset_y"] = p["principal_point_offset_y"]

@@ -245,7 +245,8 @@ class CheckpointDir:
         interrupted save are removed.
         """
         self._remove_stale_tmp()
-        for step, path in reversed(self.list()):
+        candidates = list(reversed(self.list()))
+        for k, (step, path) in enumerate(candidates):
             try:
                 state = load_checkpoint(path)
                 if state["step"] != step:
@@ -254,8 +255,9 @@ class CheckpointDir:
                 return path, state
             except CheckpointError as exc:
                 kept = self._quarantine(path)
-                log.warning("corrupt checkpoint %s (%s); kept as %s, trying the previous one",
-                            path, exc.problem, kept.name)
+                then = "trying the previous one" if k + 1 < len(candidates) else "no older one"
+                log.warning("corrupt checkpoint %s (%s); kept as %s, %s", path, exc.problem,
+                            kept.name, then)
         return None
 
     def _quarantine(self, path: Path) -> Path:
