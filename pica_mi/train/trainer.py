@@ -30,6 +30,7 @@ import os
 import signal
 import threading
 import time
+import zlib
 from pathlib import Path
 
 import numpy as np
@@ -451,9 +452,14 @@ class Trainer:
         if not dist.is_distributed():
             return values
         keys = sorted(values)
-        if dist.broadcast_object(keys) != keys:
+        # a checksum of the names first (one number, whatever the names): its mean equals this
+        # rank's only if every rank returned the same names
+        names = float(zlib.crc32("\0".join(keys).encode()))
+        check = torch.tensor([names], dtype=torch.float64)
+        dist.all_reduce_mean([check])
+        if check.item() != names:
             raise ValueError(f"rank {dist.rank()}: training_step returned the scalars {keys}, "
-                             "unlike rank 0's; every process must return the same names")
+                             "unlike another rank's; every process must return the same names")
         t = torch.tensor([values[k] for k in keys], dtype=torch.float64)
         dist.all_reduce_mean([t])
         return dict(zip(keys, t.tolist()))
