@@ -36,7 +36,7 @@ def main() -> None:
         dr.set_thread_count(args.threads)
 
     from pica_mi.pica.pixel_decoder import (PixelDecoderConfig, PixelDecoderParams, _bilinear_torch,
-                                            evaluate_drjit, evaluate_torch, uv_code_drjit)
+                                            evaluate_drjit, evaluate_torch, weights_as_scalars)
 
     torch.manual_seed(0)
     cfg = PixelDecoderConfig()
@@ -56,26 +56,27 @@ def main() -> None:
     w_out = rng.normal(size=(n, 3)).astype(np.float32)
     shapes = params.layer_shapes()
 
+    # the shader's inputs, as a render hands them over (the parameters already live in Dr.Jit
+    # and the rasterizer produced uv and xyz); torch's inputs are likewise made untimed
+    p = mi.Point2f(uv[:, 0], uv[:, 1])
+    pos = [mi.Float(xyz[:, k]) for k in range(3)]
+    w_dr = [mi.Float(w_out[:, k]) for k in range(3)]
+    dr.eval(p, pos, w_dr)
+
     def run_drjit():
         flat = mi.Float(params.flat_weights().detach().numpy())
-        uv_map = mi.TensorXf(params.uv_map.detach().numpy())
-        uv_u = mi.TensorXf(params.uv_u.detach().numpy())
-        uv_v = mi.TensorXf(params.uv_v.detach().numpy())
-        expr = mi.TensorXf(expr_map)
-        for a in (flat, uv_map, uv_u, uv_v, expr):
+        maps = [mi.TensorXf(params.uv_map.detach().numpy()),
+                mi.TensorXf(params.uv_u.detach().numpy()),
+                mi.TensorXf(params.uv_v.detach().numpy()), mi.TensorXf(expr_map)]
+        for a in [flat] + maps:
             dr.enable_grad(a)
-        p = mi.Point2f(uv[:, 0], uv[:, 1])
+        dr.eval(flat, maps)
+        scalars = weights_as_scalars(flat)  # the shader computes them when its weights change
         t0 = time.perf_counter()
-        lin, clamp = dr.FilterMode.Linear, dr.WrapMode.Clamp  # as the shader's maps
-        code = uv_code_drjit(p, mi.Texture2f(uv_map, filter_mode=lin, wrap_mode=clamp),
-                             mi.Texture1f(uv_u, filter_mode=lin, wrap_mode=clamp),
-                             mi.Texture1f(uv_v, filter_mode=lin, wrap_mode=clamp))
-        e = list(mi.Texture2f(expr, filter_mode=lin, wrap_mode=clamp).eval(p))
-        rgb = evaluate_drjit(code, [mi.Float(xyz[:, k]) for k in range(3)], e, flat, shapes, cfg)
-        loss = dr.sum(rgb[0] * mi.Float(w_out[:, 0]) + rgb[1] * mi.Float(w_out[:, 1])
-                      + rgb[2] * mi.Float(w_out[:, 2]))
+        rgb = evaluate_drjit(p, pos, maps, flat, shapes, cfg, scalars)
+        loss = dr.sum(rgb[0] * w_dr[0] + rgb[1] * w_dr[1] + rgb[2] * w_dr[2])
         dr.backward(loss)
-        dr.eval(dr.grad(flat), dr.grad(uv_map), dr.grad(uv_u), dr.grad(uv_v), dr.grad(expr))
+        dr.eval(dr.grad(flat), [dr.grad(m) for m in maps])
         dr.sync_thread()
         return time.perf_counter() - t0
 

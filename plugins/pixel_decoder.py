@@ -5,8 +5,7 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
-from pica_mi.pica.pixel_decoder import (PixelDecoderConfig, evaluate_drjit, uv_code_drjit,
-                                        weights_as_scalars)
+from pica_mi.pica.pixel_decoder import PixelDecoderConfig, evaluate_drjit, weights_as_scalars
 
 
 def _ints(text: str) -> tuple:
@@ -63,7 +62,6 @@ class PixelDecoderBSDF(mi.BSDF):
         self.uv_u = mi.TensorXf(np.zeros((2, 2), np.float32))
         self.uv_v = mi.TensorXf(np.zeros((2, 2), np.float32))
         self.to_local = mi.Transform4f()
-        self._build_textures()
         self.m_flags = mi.BSDFFlags.DiffuseReflection | mi.BSDFFlags.FrontSide
         self.m_components = [self.m_flags]
 
@@ -76,14 +74,6 @@ class PixelDecoderBSDF(mi.BSDF):
         M = mi.Matrix4f(np.asarray(matrix, dtype=np.float32))
         dr.make_opaque(M)  # a new pose each render must not recompile the kernel
         self.to_local = mi.Transform4f(M)
-
-    def _build_textures(self) -> None:
-        filt = dr.FilterMode.Linear
-        wrap = dr.WrapMode.Clamp
-        self.expression_tex = mi.Texture2f(self.expression_code, filter_mode=filt, wrap_mode=wrap)
-        self.uv_map_tex = mi.Texture2f(self.uv_map, filter_mode=filt, wrap_mode=wrap)
-        self.uv_u_tex = mi.Texture1f(self.uv_u, filter_mode=filt, wrap_mode=wrap)
-        self.uv_v_tex = mi.Texture1f(self.uv_v, filter_mode=filt, wrap_mode=wrap)
 
     def traverse(self, callback):
         flags = mi.ParamFlags.Differentiable
@@ -98,15 +88,18 @@ class PixelDecoderBSDF(mi.BSDF):
             raise ValueError(
                 f"pica_pixel_decoder: {dr.width(self.weights)} weights given, the layers "
                 f"{self.layer_shapes} need {sum(o * i + o for o, i in self.layer_shapes)}")
-        self._build_textures()
+        for name in ("expression_code", "uv_map", "uv_u", "uv_v"):
+            t = getattr(self, name)
+            if t.ndim != (2 if name in ("uv_u", "uv_v") else 3):
+                raise ValueError(f"pica_pixel_decoder: {name} has shape {tuple(t.shape)}, "
+                                 f"expected {'(L, C)' if name in ('uv_u', 'uv_v') else '(H, W, C)'}")
         self._scalars = weights_as_scalars(self.weights)
 
     def decode(self, si: mi.SurfaceInteraction3f):
         """Linear RGB (Color3f) at the interaction."""
         p = dr.detach(self.to_local @ si.p) / self.cfg.xyz_scale_mm
-        code = uv_code_drjit(si.uv, self.uv_map_tex, self.uv_u_tex, self.uv_v_tex)
-        expr = list(self.expression_tex.eval(si.uv))
-        rgb = evaluate_drjit(code, [p.x, p.y, p.z], expr, self.weights, self.layer_shapes,
+        maps = [self.uv_map, self.uv_u, self.uv_v, self.expression_code]
+        rgb = evaluate_drjit(si.uv, [p.x, p.y, p.z], maps, self.weights, self.layer_shapes,
                              self.cfg, self._scalars)
         return mi.Color3f(rgb[0], rgb[1], rgb[2])
 

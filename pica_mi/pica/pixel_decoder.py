@@ -121,28 +121,83 @@ def _layer_plan(layer_shapes, cfg):
     return plan
 
 
-def _forward(w, uv_code, xyz, expr, plan, keep: bool):
-    """Runs the SIRENs; with ``keep`` also returns each layer's input and sin/cos terms."""
+# sin and cos on [-pi, pi] as near-minimax polynomials (max error 1e-7 and 8e-7), after one
+# two-constant reduction by 2 pi: about 12 and 19 operations against Dr.Jit's general
+# sin/sincos (about 50 and 57), which dominated the network's instruction count.
+_SIN = (0.9999996039110388, -0.166665534454228, 0.008332407586928782,
+        -0.00019808739874501357, 2.6998226107154104e-06, -2.036622406599106e-08)
+_COS = (0.9999992215456716, -0.4999942680012845, 0.04165982211290394,
+        -0.001385891568964011, 2.4204398366294234e-05, -2.1978870819551456e-07)
+_TWO_PI_HI, _TWO_PI_LO = 6.28125, 0.001935307179586232  # hi has few mantissa bits: k * hi exact
+
+
+def _reduce(x):
+    import drjit as dr
+
+    k = dr.round(x * (1.0 / (2.0 * math.pi)))
+    r = dr.fma(k, -_TWO_PI_HI, x)
+    return dr.fma(k, -_TWO_PI_LO, r)
+
+
+def _poly(r2, coeffs):
+    import drjit as dr
+
+    acc = coeffs[-1]
+    for c in coeffs[-2::-1]:
+        acc = dr.fma(acc, r2, c)
+    return acc
+
+
+def fast_sin(x):
+    """sin(x) to about 1e-7 (float32 inputs of any magnitude the SIRENs produce)."""
+    r = _reduce(x)
+    return r * _poly(r * r, _SIN)
+
+
+def fast_sincos(x):
+    """(sin(x), cos(x)) to about 1e-7 and 1e-6."""
+    r = _reduce(x)
+    r2 = r * r
+    return r * _poly(r2, _SIN), _poly(r2, _COS)
+
+
+def _layer_arrays(w, plan) -> list:
+    """Per layer: (rows, cols, b), the weight rows ``W[j, :]`` and columns ``W[:, i]`` and the
+    bias as ``ArrayXf`` of width-1 Floats, so that one traced operation covers a whole row or
+    column (tracing one scalar operation at a time cost more than running the kernel)."""
+    import mitsuba as mi
+
+    layers = []
+    for n_out, n_in, off, _, _ in plan:
+        W = [w[off + j * n_in:off + (j + 1) * n_in] for j in range(n_out)]
+        rows = [mi.ArrayXf(*W[j]) for j in range(n_out)]
+        cols = [mi.ArrayXf(*[W[j][i] for j in range(n_out)]) for i in range(n_in)]
+        b = mi.ArrayXf(*w[off + n_out * n_in:off + n_out * n_in + n_out])
+        layers.append((rows, cols, b))
+    return layers
+
+
+def _forward(layers, uv_code, xyz, expr, plan, keep: bool):
+    """Runs the SIRENs on lists of Floats. Returns the output (list of Floats) and, with
+    ``keep``, each layer's input (list of Floats) and cos term (``ArrayXf`` or None)."""
     import drjit as dr
 
     h, saved = list(xyz), []
-    for n_out, n_in, off, omega, starts_main in plan:
+    for (n_out, n_in, off, omega, starts_main), (rows, cols, b) in zip(plan, layers):
         if starts_main:
             h = list(uv_code) + h + list(expr)
-        pre = []
-        for j in range(n_out):
-            acc = w[off + n_out * n_in + j]
-            for i in range(n_in):
-                acc = dr.fma(w[off + j * n_in + i], h[i], acc)
-            pre.append(acc)
+        pre = b
+        for i in range(n_in):
+            pre = dr.fma(cols[i], h[i], pre)
         if omega is None:
             out, cos = pre, None
+        elif keep:
+            out, cos = fast_sincos(omega * pre)
         else:
-            sc = [dr.sincos(omega * a) for a in pre]
-            out, cos = [v[0] for v in sc], [v[1] for v in sc]
+            out, cos = fast_sin(omega * pre), None
         if keep:
             saved.append((h, cos))
-        h = out
+        h = [out[j] for j in range(n_out)]
     return h, saved
 
 
@@ -150,73 +205,222 @@ def _forward(w, uv_code, xyz, expr, plan, keep: bool):
 FOLD = 16
 
 
-def _point_backward(w, uv_code, xyz, expr, delta, plan):
-    """Gradients of one shading point: per-weight contributions (P,), d/d uv code, d/d expr."""
+def _point_backward(layers, uv_code, xyz, expr, delta, plan, acc):
+    """Gradients of one shading point. Adds its weight-gradient contributions to ``acc`` (per
+    layer: n_out ``ArrayXf`` rows of n_in, then the bias ``ArrayXf``) and returns the new
+    ``acc``, d/d uv code and d/d expr (lists of Floats)."""
     import drjit as dr
     import mitsuba as mi
 
-    _, saved = _forward(w, uv_code, xyz, expr, plan, True)
-    contrib = [None] * len(w)
+    _, saved = _forward(layers, uv_code, xyz, expr, plan, True)
+    new_acc, k = [None] * len(plan), 0
+    for layer, (n_out, *_) in enumerate(plan):
+        new_acc[layer] = acc[k:k + n_out + 1]
+        k += n_out + 1
+    delta = mi.ArrayXf(*delta)
     grad_inputs = None
     for layer in range(len(plan) - 1, -1, -1):
         n_out, n_in, off, omega, starts_main = plan[layer]
+        rows = layers[layer][0]
         h, cos = saved[layer]
         if omega is not None:
-            delta = [d * omega * c for d, c in zip(delta, cos)]
-        grad_h = [mi.Float(0.0)] * n_in
-        for j in range(n_out):
-            contrib[off + n_out * n_in + j] = delta[j]
-            for i in range(n_in):
-                k = off + j * n_in + i
-                contrib[k] = delta[j] * h[i]
-                grad_h[i] = dr.fma(w[k], delta[j], grad_h[i])
+            delta = delta * (omega * cos)
+        h = mi.ArrayXf(*h)
+        a = new_acc[layer]
+        new_acc[layer] = [dr.fma(h, delta[j], a[j]) for j in range(n_out)] + [a[n_out] + delta]
+        if layer == 0:
+            break  # the xyz input takes no gradient
+        grad_h = rows[0] * delta[0]
+        for j in range(1, n_out):
+            grad_h = dr.fma(rows[j], delta[j], grad_h)
         if starts_main:
             n_code, n_expr = len(uv_code), len(expr)
-            grad_inputs = (grad_h[:n_code], grad_h[n_in - n_expr:])
-            delta = grad_h[n_code:n_in - n_expr]
+            grad_inputs = ([grad_h[i] for i in range(n_code)],
+                           [grad_h[i] for i in range(n_in - n_expr, n_in)])
+            delta = mi.ArrayXf(*[grad_h[i] for i in range(n_code, n_in - n_expr)])
         else:
             delta = grad_h
-    return contrib, grad_inputs[0], grad_inputs[1]
+    return [a for layer in new_acc for a in layer], grad_inputs[0], grad_inputs[1]
 
 
-def _backward_folded(uv_code, xyz, expr, delta, flat, w, plan):
-    """The custom op's backward. Each lane walks FOLD shading points in a symbolic loop and
-    sums their weight-gradient contributions in registers, so the (P,) weight gradient takes
-    N / FOLD scatter-adds per weight instead of N."""
+def _flatten_contrib(acc, plan) -> list:
+    """The accumulated contributions (as :func:`_point_backward` orders them) in the
+    flat-weight order of :meth:`PixelDecoderParams.flat_weights`."""
+    flat, k = [], 0
+    for n_out, n_in, *_ in plan:
+        for j in range(n_out):
+            flat += [acc[k + j][i] for i in range(n_in)]
+        flat += [acc[k + n_out][j] for j in range(n_out)]
+        k += n_out + 1
+    return flat
+
+
+# ------------------------------------------------------------------- map lookups (Dr.Jit)
+def _array_type(channels: int):
+    import mitsuba as mi
+
+    return {2: mi.Array2f, 3: mi.Array3f, 4: mi.Array4f}.get(channels)
+
+
+class _MapTaps:
+    """Bilinear taps of one map at a coordinate, with the rule of Dr.Jit's textures in
+    ``Linear`` filter and ``Clamp`` wrap mode: texel centres at (k + 0.5) / res, border
+    texels repeated. A 2D map is (H, W, C) sampled at (u, v) (u along W, v = 0 on row 0); a
+    1D map is (L, C) sampled at one coordinate."""
+
+    def __init__(self, shape, coords):
+        import drjit as dr
+        import mitsuba as mi
+
+        self.shape = tuple(int(v) for v in shape)
+        self.channels = self.shape[-1]
+        res = self.shape[:-1][::-1]  # (W, H) or (L,)
+        self.res, idx, self.frac = res, [], []
+        for c, r in zip(coords, res):
+            x = dr.fma(c, float(r), -0.5)
+            x0 = dr.floor(x)
+            i0 = mi.Int32(x0)
+            self.frac.append(x - x0)
+            idx.append((mi.UInt32(dr.clip(i0, 0, r - 1)), mi.UInt32(dr.clip(i0 + 1, 0, r - 1))))
+        if len(res) == 2:
+            (xa, xb), (ya, yb) = idx
+            fx, fy = self.frac
+            W = res[0]
+            self.texels = [ya * W + xa, ya * W + xb, yb * W + xa, yb * W + xb]
+            self.weights = [(1 - fx) * (1 - fy), fx * (1 - fy), (1 - fx) * fy, fx * fy]
+        else:
+            (xa, xb), = idx
+            fx, = self.frac
+            self.texels, self.weights = [xa, xb], [1 - fx, fx]
+
+    def corners(self, source, active=True) -> list:
+        """Per corner, the C channel values (lists of Floats)."""
+        import drjit as dr
+        import mitsuba as mi
+
+        C, T = self.channels, _array_type(self.channels)
+        out = []
+        for t in self.texels:
+            if T is not None:
+                v = dr.gather(T, source, t, active)
+                out.append([v[k] for k in range(C)])
+            else:
+                out.append([dr.gather(mi.Float, source, t * C + k, active) for k in range(C)])
+        return out
+
+    def value(self, corners) -> list:
+        import drjit as dr
+
+        out = []
+        for k in range(self.channels):
+            acc = corners[0][k] * self.weights[0]
+            for c, w in zip(corners[1:], self.weights[1:]):
+                acc = dr.fma(c[k], w, acc)
+            out.append(acc)
+        return out
+
+    def scatter_grad(self, target, grad, active, mode) -> None:
+        """Adds the bilinear share of ``grad`` (C Floats) to each corner texel of ``target``."""
+        import drjit as dr
+        import mitsuba as mi
+
+        C, T = self.channels, _array_type(self.channels)
+        for t, w in zip(self.texels, self.weights):
+            if T is not None:
+                dr.scatter_add(target, T(*[g * w for g in grad]), t, active, mode=mode)
+            else:
+                for k in range(C):
+                    dr.scatter_add(target, grad[k] * w, t * C + k, active, mode=mode)
+
+    def coord_grad(self, corners, grad) -> list:
+        """d(sum_k grad_k value_k) / d(coordinate), one Float per coordinate."""
+        dots = [sum(g * c[k] for k, g in enumerate(grad)) for c in corners]
+        if len(self.res) == 1:
+            return [(dots[1] - dots[0]) * self.res[0]]
+        fx, fy = self.frac
+        d00, d10, d01, d11 = dots
+        W, H = self.res
+        return [((1 - fy) * (d10 - d00) + fy * (d11 - d01)) * W,
+                ((1 - fx) * (d01 - d00) + fx * (d11 - d10)) * H]
+
+
+def _map_taps(u, v, maps) -> list:
+    """Taps of the four maps (uv_map, uv_u, uv_v, expression map) at (u, v)."""
+    uv_map, uv_u, uv_v, expr = maps
+    return [_MapTaps(uv_map.shape, (u, v)), _MapTaps(uv_u.shape, (u,)),
+            _MapTaps(uv_v.shape, (v,)), _MapTaps(expr.shape, (u, v))]
+
+
+def _lookup(taps, maps, active=True):
+    """(uv code (8 Floats), expression code (C Floats), corners of each map)."""
+    corners = [t.corners(m.array, active) for t, m in zip(taps, maps)]
+    values = [t.value(c) for t, c in zip(taps, corners)]
+    return values[0] + values[1] + values[2], values[3], corners
+
+
+def _backward_folded(uv, xyz, maps, delta, flat, w, plan, need):
+    """The custom op's backward, one kernel. Each lane walks FOLD shading points in a
+    symbolic loop: it looks the maps up again, reruns the SIRENs, sums the weight-gradient
+    contributions in registers (so the (P,) weight gradient takes N / FOLD scatter-adds per
+    weight instead of N), scatter-adds the map gradients to the bilinear corner texels and
+    writes d/d uv. ``need`` says which of (uv, maps, weights) want gradients."""
     import drjit as dr
     import mitsuba as mi
 
-    inputs = [mi.Float(v) for v in list(uv_code) + list(xyz) + list(expr) + list(delta)]
+    inputs = [mi.Float(v) for v in list(uv) + list(xyz) + list(delta)]
     n = max(dr.width(v) for v in inputs)
     inputs = [v + dr.zeros(mi.Float, n) if dr.width(v) != n else v for v in inputs]
     dr.eval(inputs)
-    n_code, n_xyz, n_expr = len(uv_code), len(xyz), len(expr)
-    lanes = (n + FOLD - 1) // FOLD
+    # 16 neighbouring lanes read 16 neighbouring points per step (one cache line per
+    # gather), and walk FOLD such rows: a block of 16 * FOLD points per 16 lanes
+    lanes = (n + 16 * FOLD - 1) // (16 * FOLD) * 16
     lane = dr.arange(mi.UInt32, lanes)
-    g_code = [dr.zeros(mi.Float, n) for _ in range(n_code)]
-    g_expr = [dr.zeros(mi.Float, n) for _ in range(n_expr)]
-    acc = [dr.zeros(mi.Float, lanes) for _ in range(len(w))]
+    base = (lane // 16) * (16 * FOLD) + lane % 16
+    mode = _reduce_mode()
+    grad_maps = [dr.zeros(mi.Float, dr.width(m.array)) for m in maps]
+    grad_uv = [dr.empty(mi.Float, n) for _ in range(2)]  # every entry is written below
+    layers = _layer_arrays(w, plan)
+    acc = []
+    for n_out, n_in, *_ in plan:
+        acc += [dr.zeros(mi.ArrayXf, (n_in, lanes)) for _ in range(n_out)]
+        acc.append(dr.zeros(mi.ArrayXf, (n_out, lanes)))
+    n_code = 8
 
     def body(g, acc):
-        idx = lane + g * lanes
+        idx = base + g * 16
         valid = idx < n
         x = [dr.gather(mi.Float, v, idx, valid) for v in inputs]
-        code, pos = x[:n_code], x[n_code:n_code + n_xyz]
-        ex = x[n_code + n_xyz:n_code + n_xyz + n_expr]
-        d = x[n_code + n_xyz + n_expr:]
-        contrib, gc, ge = _point_backward(w, code, pos, ex, d, plan)
-        for target, value in zip(g_code + g_expr, gc + ge):
-            dr.scatter(target, value, idx, valid)
-        return g + 1, [a + c for a, c in zip(acc, contrib)]
+        u, v, pos, d = x[0], x[1], x[2:5], x[5:]
+        taps = _map_taps(u, v, maps)
+        code, ex, corners = _lookup(taps, maps, valid)
+        new_acc, g_code, g_expr = _point_backward(layers, code, pos, ex, d, plan, acc)
+        grads = [g_code[:4], g_code[4:6], g_code[6:n_code], g_expr]
+        if need[1]:
+            for t, target, gm in zip(taps, grad_maps, grads):
+                t.scatter_grad(target, gm, valid, mode)
+        if need[0]:
+            gu, gv = mi.Float(0.0), mi.Float(0.0)
+            for t, c, gm in zip(taps, corners, grads):
+                cg = t.coord_grad(c, gm)
+                if len(cg) == 2:
+                    gu, gv = gu + cg[0], gv + cg[1]
+                elif t is taps[1]:
+                    gu = gu + cg[0]
+                else:
+                    gv = gv + cg[0]
+            dr.scatter(grad_uv[0], gu, idx, valid)
+            dr.scatter(grad_uv[1], gv, idx, valid)
+        return g + 1, new_acc if need[2] else acc
 
     _, acc = dr.while_loop((mi.UInt32(0), acc), lambda g, acc: g < FOLD, body,
                            labels=("g", "acc"), mode="symbolic")
     grad_w = dr.zeros(mi.Float, dr.width(flat))
-    mode = _reduce_mode()
-    zeros = dr.zeros(mi.UInt32, lanes)
-    for k, a in enumerate(acc):
-        dr.scatter_add(grad_w, a, zeros + k, mode=mode)
-    return grad_w, g_code, g_expr
+    if need[2]:
+        zeros = dr.zeros(mi.UInt32, lanes)
+        for k, a in enumerate(_flatten_contrib(acc, plan)):
+            dr.scatter_add(grad_w, a, zeros + k, mode=mode)
+    grad_maps = [mi.TensorXf(gm, m.shape) for gm, m in zip(grad_maps, maps)]
+    return grad_w, grad_maps, grad_uv
 
 
 class PixelDecoderOp:
@@ -230,23 +434,28 @@ class PixelDecoderOp:
             import drjit as dr
 
             class _Op(dr.CustomOp):
-                """RGB = SIRENs(uv code, xyz, expr; weights), with a hand-written backward
-                that computes every gradient of a shading point in one fused kernel: the
-                weight gradients are scatter-added (Expand mode on the CPU) instead of being
-                reduced one weight at a time by generic AD."""
+                """RGB = SIRENs(maps at uv, xyz; weights), with a hand-written backward that
+                computes every gradient of a shading point (uv, maps, weights) in one fused
+                kernel: map gradients go straight to the corner texels and weight gradients
+                are summed per lane before being scatter-added (Expand mode on the CPU)."""
 
-                def eval(self, uv_code, xyz, expr, flat, scalars, plan):
-                    self.args = (uv_code, xyz, expr, flat, scalars, plan)
-                    out, _ = _forward(scalars, uv_code, xyz, expr, plan, False)
+                def eval(self, uv, xyz, maps, flat, scalars, plan, need):
+                    self.args = (uv, xyz, maps, flat, scalars, plan, need)
+                    taps = _map_taps(uv[0], uv[1], maps)
+                    code, ex, _ = _lookup(taps, maps)
+                    out, _ = _forward(_layer_arrays(scalars, plan), code, xyz, ex, plan, False)
                     return out
 
                 def backward(self):
-                    uv_code, xyz, expr, flat, w, plan = self.args
-                    grad_w, g_code, g_expr = _backward_folded(
-                        uv_code, xyz, expr, list(self.grad_out()), flat, w, plan)
-                    self.set_grad_in("uv_code", g_code)
-                    self.set_grad_in("expr", g_expr)
-                    self.set_grad_in("flat", grad_w)
+                    uv, xyz, maps, flat, w, plan, need = self.args
+                    grad_w, grad_maps, grad_uv = _backward_folded(
+                        uv, xyz, maps, list(self.grad_out()), flat, w, plan, need)
+                    if need[0]:
+                        self.set_grad_in("uv", grad_uv)
+                    if need[1]:
+                        self.set_grad_in("maps", grad_maps)
+                    if need[2]:
+                        self.set_grad_in("flat", grad_w)
 
                 def name(self):
                     return "PixelDecoder"
@@ -255,31 +464,26 @@ class PixelDecoderOp:
         return cls._cls
 
 
-def evaluate_drjit(uv_code: list, xyz: list, expr: list, flat, layer_shapes,
-                   cfg: PixelDecoderConfig, scalars: list | None = None):
-    """The SIRENs in Dr.Jit. ``uv_code`` (8 Floats), ``xyz`` (3 Floats, already normalized,
-    no gradient: PiCA B.3), ``expr`` (4 Floats); ``flat`` the (P,) Float of
-    :meth:`PixelDecoderParams.flat_weights` and ``scalars`` its
-    :func:`weights_as_scalars` (computed here when not given). Returns 3 Floats (linear
-    RGB), differentiable w.r.t. ``uv_code``, ``expr`` and ``flat``."""
+def evaluate_drjit(uv, xyz: list, maps: list, flat, layer_shapes, cfg: PixelDecoderConfig,
+                   scalars: list | None = None):
+    """The pixel decoder in Dr.Jit at N shading points. ``uv`` (Point2f, Mitsuba uv),
+    ``xyz`` (3 Floats, already normalized; its gradient is stopped: PiCA B.3), ``maps`` the
+    TensorXf list [uv_map (S, S, 4), uv_u (L, 2), uv_v (L, 2), expression code (S', S', C)],
+    ``flat`` the (P,) Float of :meth:`PixelDecoderParams.flat_weights` and ``scalars`` its
+    :func:`weights_as_scalars` (computed here when not given). Returns 3 Floats (linear RGB),
+    differentiable w.r.t. ``uv``, ``maps`` and ``flat``."""
     import drjit as dr
 
     plan = _layer_plan(layer_shapes, cfg)
     if scalars is None:
         scalars = weights_as_scalars(flat)
-    return list(dr.custom(PixelDecoderOp.get(), list(uv_code), [dr.detach(v) for v in xyz],
-                          list(expr), flat, scalars, plan))
-
-
-def uv_code_drjit(uv, uv_map_tex, uv_u_tex, uv_v_tex) -> list:
-    """8 Floats: the 2D map (4 channels) and the 1D maps over u and v (2 each) at ``uv``
-    (Mitsuba uv: v = 0 at the top row of the maps)."""
-    import mitsuba as mi
-
-    code = list(uv_map_tex.eval(uv))
-    code += list(uv_u_tex.eval(mi.Point1f(uv.x)))
-    code += list(uv_v_tex.eval(mi.Point1f(uv.y)))
-    return code
+    if maps[0].shape[-1] + maps[1].shape[-1] + maps[2].shape[-1] != 8:
+        raise ValueError("the uv encoding maps must give 4 + 2 + 2 channels, got "
+                         f"{[tuple(m.shape) for m in maps[:3]]}")
+    uv, maps = [uv[0], uv[1]], list(maps)
+    need = (dr.grad_enabled(uv), dr.grad_enabled(maps), dr.grad_enabled(flat))
+    return list(dr.custom(PixelDecoderOp.get(), uv, [dr.detach(v) for v in xyz], maps, flat,
+                          scalars, plan, need))
 
 
 # ----------------------------------------------------------------------------- PyTorch

@@ -119,3 +119,92 @@ def test_no_gradient_reaches_geometry_through_xyz(variant):
     dr.backward(dr.sum(mi.TensorXf(weights) * r.render(0)), flags=dr.ADFlag.Default | dr.ADFlag.AllowNoGrad)
     g = dr.grad(x)
     assert np.abs(np.array(g)).max() == 0.0
+
+
+def test_op_gradients_equal_torch_autograd(variant):
+    """The fused op (map lookups + SIRENs, one backward kernel) against torch autograd of the
+    same function: RGB and the gradients w.r.t. uv, all four maps and the weights, on more
+    points than one fold block and with uv past the borders (clamped taps)."""
+    import drjit as dr
+    import mitsuba as mi
+
+    from pica_mi.pica.pixel_decoder import (PixelDecoderConfig, PixelDecoderParams,
+                                            _bilinear_torch, evaluate_drjit, evaluate_torch)
+
+    torch.manual_seed(3)
+    cfg = PixelDecoderConfig(uv_map_size=8, uv_line_size=6)
+    params = PixelDecoderParams(cfg)
+    rng = np.random.default_rng(4)
+    n = 5003  # not a multiple of the 16 x FOLD block
+    uv = rng.uniform(-0.05, 1.05, (n, 2)).astype(np.float32)
+    xyz = rng.uniform(-1, 1, (n, 3)).astype(np.float32)
+    expr = rng.uniform(-1, 1, (5, 7, 4)).astype(np.float32)  # not square
+    w_out = rng.normal(size=(n, 3)).astype(np.float32)
+
+    tuv = torch.tensor(uv, requires_grad=True)
+    texpr = torch.tensor(expr, requires_grad=True)
+    rgb_t = evaluate_torch(params, tuv, torch.tensor(xyz), _bilinear_torch(texpr, tuv))
+    (rgb_t * torch.tensor(w_out)).sum().backward()
+
+    flat = mi.Float(params.flat_weights().detach().numpy())
+    maps = [mi.TensorXf(params.uv_map.detach().numpy()), mi.TensorXf(params.uv_u.detach().numpy()),
+            mi.TensorXf(params.uv_v.detach().numpy()), mi.TensorXf(expr)]
+    p = mi.Point2f(uv[:, 0], uv[:, 1])
+    dr.enable_grad(flat, maps, p)
+    rgb = evaluate_drjit(p, [mi.Float(xyz[:, k]) for k in range(3)], maps, flat,
+                         params.layer_shapes(), cfg)
+    np.testing.assert_allclose(np.stack([np.array(c) for c in rgb], 1),
+                               rgb_t.detach().numpy(), atol=2e-4)
+    dr.backward(sum(rgb[k] * mi.Float(w_out[:, k]) for k in range(3)))
+
+    def close(a, b, name):
+        a, b = np.asarray(a).ravel(), b.detach().numpy().ravel()
+        assert np.abs(b).max() > 1e-3, name
+        np.testing.assert_allclose(a, b, atol=2e-3 * np.abs(b).max(), rtol=1e-2, err_msg=name)
+
+    torch_w = torch.cat([t.grad.reshape(-1) for w, b in params.linear_layers() for t in (w, b)])
+    close(dr.grad(flat), torch_w, "weights")
+    for m, t in zip(maps, (params.uv_map, params.uv_u, params.uv_v, texpr)):
+        close(dr.grad(m), t.grad, f"map {tuple(t.shape)}")
+    close(np.stack([np.array(dr.grad(p.x)), np.array(dr.grad(p.y))], 1), tuv.grad, "uv")
+
+
+def test_vertex_gradient_through_the_shaded_interior_matches_finite_differences(variant):
+    """Geometry reaches the image through rasterization: moving a vertex moves the uv seen at
+    interior pixels, and the shader's uv gradient carries that to the vertex. (The xyz input
+    is made irrelevant: its gradient is stopped by design, so finite differences would see
+    it and AD would not.)"""
+    import drjit as dr
+    import mitsuba as mi
+    from scipy.ndimage import binary_erosion
+
+    cfg, params, expr, bsdf, r = _setup(seed=6)
+    with torch.no_grad():
+        params.xyz_net[0].weight.zero_()
+    _push(r, params, expr)
+    inside = binary_erosion(r.render_buffers(0).numpy()["mask"] > 0.5, iterations=3)
+    n_ch = r.render(0).shape[2]
+    weights = np.zeros((32, 40, n_ch), np.float32)
+    weights[..., :3] = np.random.default_rng(1).normal(size=(32, 40, 3)) * inside[..., None]
+
+    def loss():
+        return dr.sum(mi.TensorXf(weights) * r.render(0))
+
+    r.set_vertices(QUAD_P)
+    x = r.vertex_positions
+    dr.enable_grad(x)
+    r.params.update()
+    dr.backward(loss())
+    grad = np.array(dr.grad(x)).reshape(-1, 3)
+    assert np.abs(grad).max() > 1e-3
+    eps = 0.02
+    for i, k in [(0, 0), (1, 1), (2, 0), (3, 1), (1, 2)]:
+        vals = []
+        for s in (1, -1):
+            P = QUAD_P.copy()
+            P[i, k] += s * eps
+            r.set_vertices(P)
+            vals.append(float(np.array(loss())))
+        fd = (vals[0] - vals[1]) / (2 * eps)
+        assert fd == pytest.approx(float(grad[i, k]), rel=5e-2,
+                                   abs=2e-2 * float(np.abs(grad).max())), (i, k)
