@@ -75,6 +75,11 @@ class VolumeIntegrator(mi.ad.integrators.common.ADIntegrator):
      * - pixels
        - |tensor|
        - UInt32 flat pixel indices ``y W + x`` to render (Default: empty, every pixel)
+     * - depth
+       - |bool|
+       - Add a fifth channel: the expected depth ``sum_i T_i alpha_i t_i / I_alpha`` along
+         the ray, in scene units (0 where ``I_alpha`` is 0); it takes no gradient
+         (Default: false)
     """
 
     def __init__(self, props: mi.Properties):
@@ -84,6 +89,7 @@ class VolumeIntegrator(mi.ad.integrators.common.ADIntegrator):
             raise ValueError("pica_volume: n_samples must be >= 1")
         self.stratified = bool(props.get("stratified", True))
         self.min_transmittance = float(props.get("min_transmittance", 0.0))
+        self.depth = bool(props.get("depth", False))
         self.to_volume = mi.Float(np.eye(4, dtype=np.float32).ravel())
         self.background = mi.TensorXf(np.zeros((1, 1, 3), np.float32))
         self.gain = mi.Float(np.ones(3, np.float32))
@@ -165,24 +171,28 @@ class VolumeIntegrator(mi.ad.integrators.common.ADIntegrator):
         return t, t_next
 
     # ---------------------------------------------------------------- forward march
-    def _march(self, idx, o, d, t0, t1, hit, seed):
-        """(I_rgb, I_alpha) without AD."""
+    def _march(self, idx, o, d, t0, t1, hit, seed, depth: bool = False):
+        """(I_rgb, I_alpha) without AD; with ``depth`` also sum_i T_i alpha_i t_i."""
         field, n, min_T = self.field, self._n, self.min_transmittance
 
-        def cond(i, T, C):
+        def cond(i, T, C, D):
             return hit & (i < n) & (T > min_T)
 
-        def body(i, T, C):
+        def body(i, T, C, D):
             t, t_next = self._samples(idx, i, t0, t1, seed)
             sigma, c = field.eval_primal(o + t * d, d)
             trans = dr.exp(-sigma * (t_next - t))
-            C = dr.fma(mi.Color3f(T * (1.0 - trans)), c, C)
-            return i + 1, T * trans, C
+            w = T * (1.0 - trans)
+            C = dr.fma(mi.Color3f(w), c, C)
+            if depth:
+                D = dr.fma(w, t, D)
+            return i + 1, T * trans, C, D
 
-        _, T, C = dr.while_loop((mi.UInt32(0), mi.Float(1.0), mi.Color3f(0.0)), cond, body,
-                                labels=("i", "T", "C"), label="pica_volume forward",
-                                mode="symbolic")
-        return C, 1.0 - T
+        _, T, C, D = dr.while_loop((mi.UInt32(0), mi.Float(1.0), mi.Color3f(0.0),
+                                    mi.Float(0.0)), cond, body,
+                                   labels=("i", "T", "C", "D"), label="pica_volume forward",
+                                   mode="symbolic")
+        return (C, 1.0 - T, D) if depth else (C, 1.0 - T)
 
     def _background(self, idx, W, H):
         shape = tuple(self.background.shape)
@@ -210,15 +220,26 @@ class VolumeIntegrator(mi.ad.integrators.common.ADIntegrator):
         seed = int(seed)
         with dr.suspend_grad():
             idx, shape, o, d, t0, t1, hit, (W, H) = self._rays(sensor)
-            C, A = self._march(idx, o, d, t0, t1, hit, seed_offset(seed))
+            out = self._march(idx, o, d, t0, t1, hit, seed_offset(seed), self.depth)
+            C, A = out[:2]
             L, _ = self._compose(C, A, self._background(idx, W, H))
             # one scatter of 4-vectors: per-channel scatters into one array would each launch
             # a kernel, marching the rays again
-            data = dr.zeros(mi.Float, dr.width(idx) * 4)
-            dr.scatter(data, mi.Vector4f(L.x, L.y, L.z, A), dr.arange(mi.UInt32, dr.width(idx)))
+            n_ch = 5 if self.depth else 4
+            data = dr.zeros(mi.Float, dr.width(idx) * n_ch)
+            lanes = dr.arange(mi.UInt32, dr.width(idx))
+            if self.depth:
+                # t is in volume units: the volume frame scales the scene uniformly
+                scale = dr.norm(self._to_volume.inverse() @ mi.Vector3f(1, 0, 0))
+                D = dr.select(A > 1e-6, out[2] / A * scale, 0.0)
+                dr.eval(L, A, D)  # one march; the channel scatters below only copy
+                for k, v in enumerate((L.x, L.y, L.z, A, D)):
+                    dr.scatter(data, v, lanes * 5 + k)
+            else:
+                dr.scatter(data, mi.Vector4f(L.x, L.y, L.z, A), lanes)
             dr.eval(data, C, A)
             self._remember(sensor, seed, C, A)
-            return mi.TensorXf(data, shape)
+            return mi.TensorXf(data, shape[:2] + (n_ch,))
 
     def _remember(self, sensor, seed, C, A):
         self._seeds[(id(sensor), int(mi.sample_tea_32(seed, 1)[0]))] = seed
@@ -255,7 +276,7 @@ class VolumeIntegrator(mi.ad.integrators.common.ADIntegrator):
                 totals = self._march(idx, o, d, t0, t1, hit, seed_var)
             C, A = totals
             g = grad_in.array
-            base = dr.arange(mi.UInt32, dr.width(idx)) * 4
+            base = dr.arange(mi.UInt32, dr.width(idx)) * (5 if self.depth else 4)
             dL = mi.Color3f(*(dr.gather(mi.Float, g, base + c) for c in range(3)))
             dA = dr.gather(mi.Float, g, base + 3)
 
@@ -310,6 +331,7 @@ class VolumeIntegrator(mi.ad.integrators.common.ADIntegrator):
 
     def to_string(self):
         return (f"VolumeIntegrator[n_samples={self.n_samples}, stratified={self.stratified}, "
+                f"depth={self.depth}, "
                 f"field={type(self.field).__name__ if self.field is not None else None}]")
 
 

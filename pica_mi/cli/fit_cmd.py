@@ -1,5 +1,6 @@
-"""``pica-mi fit METHOD``: fit an avatar to a capture (PiCA) with progress, checkpoints,
-TensorBoard and a loss plot; ``--resume`` continues a run from its newest good checkpoint.
+"""``pica-mi fit METHOD``: fit an avatar to a capture (PiCA) or a volumetric avatar model to a
+multi-identity corpus (PVA, or its cNeRF baseline) with progress, checkpoints, TensorBoard and
+a loss plot; ``--resume`` continues a run from its newest good checkpoint.
 
 Data-parallel: ``torchrun --nproc-per-node N -m pica_mi.cli.main fit ...`` (``--batch`` is the
 global batch and must be a multiple of N; see :mod:`pica_mi.train.distributed`)."""
@@ -42,6 +43,45 @@ def add_parser(sub) -> None:
     pica.add_argument("--resume", action="store_true", help="continue the run in --out")
     pica.add_argument("--quiet", action="store_true")
     pica.set_defaults(run=run_pica)
+
+    pva = msub.add_parser("pva", help="Pixel-aligned Volumetric Avatars on a multi-identity "
+                                      "corpus (or the cNeRF baseline)")
+    pva.add_argument("--corpus", help="corpus folder with corpus.json (required unless --resume)")
+    pva.add_argument("--out", required=True, help="run folder")
+    pva.add_argument("--config", default="small", choices=["small", "paper"])
+    pva.add_argument("--model", default="pva", choices=["pva", "cnerf"],
+                     help="pva (default) or the cnerf baseline (NeRF on a global identity code)")
+    pva.add_argument("--aggregation", default=None,
+                     choices=["camera_summarized", "mean", "concat"],
+                     help="how the views' features are combined (default camera_summarized)")
+    pva.add_argument("--feature-net", default=None, choices=["shallow", "unet", "hourglass"],
+                     help="N_feat architecture (default shallow, the paper's finding)")
+    pva.add_argument("--views", type=int, nargs="+", default=None,
+                     help="conditioning view counts drawn per training sample (default 1 2 3 4; "
+                          "concat uses the field's fixed count)")
+    pva.add_argument("--iters", type=int, default=None, help="total iterations")
+    pva.add_argument("--batch", type=int, default=None, help="images per step (default 4)")
+    pva.add_argument("--samples", type=int, default=None, help="samples per ray n_s")
+    pva.add_argument("--lr", type=float, default=None)
+    pva.add_argument("--seed", type=int, default=0)
+    pva.add_argument("--heldout-identities", type=int, default=None,
+                     help="identities never trained on (default 4)")
+    pva.add_argument("--heldout-cameras", type=int, default=None, help="default 6")
+    pva.add_argument("--conditioning-pool", type=int, default=None,
+                     help="frontal cameras conditioning views are drawn from (default 12)")
+    pva.add_argument("--ray-grid", type=int, default=None,
+                     help="G: one random ray per cell of a G x G grid per image (default 16)")
+    pva.add_argument("--threads", type=int, default=None,
+                     help="CPU threads for PyTorch and Dr.Jit (default: all cores)")
+    pva.add_argument("--max-minutes", type=float, default=None,
+                     help="stop (with a checkpoint) after this long")
+    pva.add_argument("--checkpoint-every", type=int, default=250)
+    pva.add_argument("--keep-checkpoints", type=int, default=3)
+    pva.add_argument("--log-every", type=int, default=25)
+    pva.add_argument("--image-every", type=int, default=1000)
+    pva.add_argument("--resume", action="store_true", help="continue the run in --out")
+    pva.add_argument("--quiet", action="store_true")
+    pva.set_defaults(run=run_pva)
 
 
 def run_pica(args) -> int:
@@ -132,3 +172,87 @@ def _pica_method(args, out):
         raise
     dist.broadcast_object(None)
     return cfg, method
+
+
+def _pva_method(args, out):
+    from pica_mi.pva.config import run_config
+    from pica_mi.pva.run import RUN_FILE, create_run, open_run, read_run_info
+    from pica_mi.train import distributed as dist
+
+    if not dist.is_main():
+        problem = dist.broadcast_object(None)
+        if problem is not None:
+            raise RuntimeError(f"rank 0 could not set up the run: {problem}")
+        _, cfg = read_run_info(out)
+        return cfg, open_run(out, corpus_dir=args.corpus, load_weights=False, progress=False)
+    try:
+        if args.resume:
+            if not (out / RUN_FILE).exists():
+                raise FileNotFoundError(f"{out}: no PVA run to resume (no {RUN_FILE})")
+            _, cfg = read_run_info(out)
+            method = open_run(out, corpus_dir=args.corpus, load_weights=False,
+                              progress=not args.quiet)
+        else:
+            if not args.corpus:
+                raise ValueError("--corpus is required for a new fit")
+            if out.exists() and any(out.iterdir()):
+                raise ValueError(f"{out}: run folder is not empty (use --resume or another "
+                                 "--out)")
+            cfg = run_config(args.config, args.model, args.aggregation, args.feature_net)
+            for name, value in (("batch_size", args.batch), ("lr", args.lr),
+                                ("iters", args.iters),
+                                ("n_heldout_identities", args.heldout_identities),
+                                ("n_heldout_cameras", args.heldout_cameras),
+                                ("conditioning_pool", args.conditioning_pool),
+                                ("ray_grid", args.ray_grid)):
+                if value is not None:
+                    setattr(cfg, name, value)
+            if args.views:
+                cfg.train_views = tuple(args.views)
+            if args.samples:
+                cfg.volume.n_samples = args.samples
+            cfg.__post_init__()
+            if cfg.batch_size % dist.world_size():
+                raise ValueError(f"--batch {cfg.batch_size} does not split evenly over "
+                                 f"{dist.world_size()} processes")
+            method = create_run(args.corpus, out, cfg, seed=args.seed, progress=not args.quiet)
+    except Exception as exc:
+        dist.broadcast_object(f"{type(exc).__name__}: {exc}")
+        raise
+    dist.broadcast_object(None)
+    return cfg, method
+
+
+def run_pva(args) -> int:
+    from pathlib import Path
+
+    import torch
+
+    import pica_mi
+    from pica_mi.train import Trainer, TrainerConfig
+    from pica_mi.train import distributed as dist
+
+    out = Path(args.out)
+    pica_mi.set_variant(args.variant)
+    dist.init_from_env()
+    try:
+        if args.threads:
+            import drjit as dr
+
+            torch.set_num_threads(args.threads)
+            dr.set_thread_count(args.threads)
+        cfg, method = _pva_method(args, out)
+        tcfg = TrainerConfig(iters=args.iters or cfg.iters, lr=args.lr or cfg.lr,
+                             seed=args.seed, log_every=args.log_every,
+                             checkpoint_every=args.checkpoint_every,
+                             keep_checkpoints=args.keep_checkpoints,
+                             image_every=args.image_every, max_minutes=args.max_minutes,
+                             progress=not args.quiet, lr_final=cfg.lr_final)
+        final = Trainer(out, method, tcfg).fit(resume=args.resume)
+        if dist.is_main():
+            print(f"run {out}: {cfg.model} ({cfg.field.aggregation if cfg.model == 'pva' else 'global code'}), "
+                  f"step {final.get('step')}, loss {final.get('loss', float('nan')):.5f}, "
+                  f"train PSNR (linear, sampled rays) {final.get('psnr_linear', float('nan')):.2f} dB")
+        return 0
+    finally:
+        dist.shutdown()

@@ -8,7 +8,8 @@ from __future__ import annotations
 import argparse
 import sys
 
-from pica_mi.cli import assets_cmd, eval_cmd, fit_cmd, info_cmd, render_cmd, synth_cmd
+from pica_mi.cli import (assets_cmd, eval_cmd, fit_cmd, info_cmd, render_cmd, report_cmd,
+                         synth_cmd)
 
 COMMANDS = {
     "synth": synth_cmd,
@@ -16,6 +17,7 @@ COMMANDS = {
     "fit": fit_cmd,
     "eval": eval_cmd,
     "render": render_cmd,
+    "report": report_cmd,
     "assets": assets_cmd,
 }
 

@@ -3,13 +3,21 @@ its unwrapped texture, from capture cameras or an orbit, to PNG, EXR and an anim
 
 For a PiCA run: any frame (decoded from its encoder inputs), ``--interpolate A B`` for a
 latent interpolation between two frames, and ``--mesh-out DIR`` to export decoded meshes as
-OBJ and PLY with UVs."""
+OBJ and PLY with UVs.
+
+For a PVA run (``pica-mi render pva RUN --inputs IMG1 IMG2 --cameras ID1 ID2``): a volumetric
+avatar of the person in a few posed images (the ``--cameras`` of the run's rig took them, or
+those of ``--krt``), rendered from rig cameras (``--camera``) or an orbit, with its alpha and
+depth maps. Without ``--inputs`` the run's first unseen identity is used, seen by its fixed
+conditioning cameras (``--views``)."""
 from __future__ import annotations
 
 
 def add_parser(sub) -> None:
     p = sub.add_parser("render", help="render previews of a capture", description=__doc__)
-    p.add_argument("path", help="PiCA run folder, or capture folder")
+    p.add_argument("path", help="PiCA run folder, capture folder, or 'pva' followed by a PVA run")
+    p.add_argument("run_dir", nargs="?", default=None, metavar="RUN",
+                   help="(after 'pva') the PVA run folder")
     p.add_argument("--out", required=True, help="output folder")
     p.add_argument("--segment", default=None, help="segment (default: the first)")
     p.add_argument("--frame", default=None, help="frame id (default: the segment's first)")
@@ -26,6 +34,19 @@ def add_parser(sub) -> None:
     p.add_argument("--steps", type=int, default=12, help="interpolation steps")
     p.add_argument("--mesh-out", default=None, help="(runs) export decoded meshes here")
     p.add_argument("--capture", default=None, help="(runs) capture folder, if it moved")
+    p.add_argument("--inputs", nargs="+", default=None, metavar="IMG",
+                   help="(PVA) conditioning images of one person (PNG/EXR, the rig's size)")
+    p.add_argument("--cameras", nargs="+", default=None, metavar="ID",
+                   help="(PVA) the camera id of each input image")
+    p.add_argument("--krt", default=None,
+                   help="(PVA) calibration of the input cameras (default: the run's rig)")
+    p.add_argument("--head-pose", default=None,
+                   help="(PVA) 3x4 head pose of the inputs (text; default identity)")
+    p.add_argument("--identity", default=None,
+                   help="(PVA, without --inputs) corpus identity to take the inputs from")
+    p.add_argument("--views", type=int, default=2,
+                   help="(PVA, without --inputs) number of conditioning views (default 2)")
+    p.add_argument("--corpus", default=None, help="(PVA) corpus folder, if it moved")
     p.add_argument("--quiet", action="store_true")
     p.set_defaults(run=run)
 
@@ -50,10 +71,139 @@ def _write(out, names, images, formats, animation_name, fps) -> list:
 
 def run(args) -> int:
     from pica_mi.pica.run import is_pica_run
+    from pica_mi.pva.run import is_pva_run
 
+    if args.path == "pva":
+        if args.run_dir is None:
+            raise ValueError("give the PVA run folder: pica-mi render pva RUN ...")
+        if not is_pva_run(args.run_dir):
+            raise FileNotFoundError(f"{args.run_dir}: not a PVA run (no pva.json)")
+        return run_pva(args, args.run_dir)
+    if args.run_dir is not None:
+        raise ValueError(f"unexpected argument {args.run_dir!r}")
+    if is_pva_run(args.path):
+        return run_pva(args, args.path)
     if is_pica_run(args.path):
         return run_pica(args)
     return run_capture(args)
+
+
+def run_pva(args, run_dir) -> int:
+    """Render a PVA avatar of the person in the inputs; writes rgb, alpha and depth maps."""
+    from pathlib import Path
+
+    import numpy as np
+    import torch
+    from tqdm.auto import tqdm
+
+    import pica_mi
+    from pica_mi.capture.errors import CaptureError
+    from pica_mi.capture.images import read_image
+    from pica_mi.pva.datamanager import Sample
+    from pica_mi.pva.run import open_run
+    from pica_mi.render.preview import orbit_cameras
+
+    formats = _formats(args.formats)
+    pica_mi.set_variant(args.variant)
+    method = open_run(run_dir, corpus_dir=args.corpus, progress=not args.quiet)
+    d = method.data
+    W, H = d.size
+    if args.inputs:
+        if not args.cameras or len(args.cameras) != len(args.inputs):
+            raise ValueError(f"{len(args.inputs)} --inputs need as many --cameras ids, got "
+                             f"{len(args.cameras or [])}")
+        rig = d.cameras
+        if args.krt:
+            from pica_mi.capture.multiface import read_krt
+
+            rig = read_krt(args.krt)
+        unknown = [c for c in args.cameras if c not in rig]
+        if unknown:
+            raise CaptureError(Path(args.krt) if args.krt else d.root, f"unknown camera id(s) "
+                                                                        f"{unknown}")
+        cond_cams = [rig[c] for c in args.cameras]
+        imgs = []
+        for path, cam in zip(args.inputs, cond_cams):
+            img = read_image(path, expect_size=(cam.width, cam.height))
+            imgs.append(torch.tensor(np.ascontiguousarray(img[..., :3]), dtype=torch.float32)
+                        .permute(2, 0, 1))
+        images = torch.stack(imgs)
+        pose = np.hstack([np.eye(3), np.zeros((3, 1))])
+        if args.head_pose:
+            pose = np.loadtxt(args.head_pose).reshape(3, 4)
+        sample, label = None, f"{len(imgs)} input images"
+    else:
+        ident = args.identity or (d.splits.heldout_identities or d.splits.train_identities)[0]
+        if ident not in d.captures:
+            raise CaptureError(d.root / "corpus.json", f"no identity {ident!r}")
+        seg = args.segment or next(iter(d.captures[ident].segments))
+        frames = d.captures[ident].segments.get(seg)
+        if frames is None:
+            raise CaptureError(d.captures[ident].root, f"no segment {seg!r}")
+        frame = args.frame if args.frame is not None else frames[0]
+        if frame not in frames:
+            raise CaptureError(d.captures[ident].root, f"no frame {seg}/{frame}")
+        sample = Sample(ident, seg, frame, d.eval_conditioning(args.views), "")
+        images = d.conditioning_images(sample)
+        cond_cams = [d.cameras[c] for c in sample.conditioning]
+        pose = d.head_pose(ident, seg, frame)
+        label = f"{ident} {seg}/{frame}, cameras {sample.conditioning}"
+    if args.orbit:
+        like = d.cameras[d.camera_ids[0]]
+        if args.size:
+            like = like.scaled(args.size / like.width)
+        radius = float(np.mean([np.linalg.norm(c.center - pose[:, 3]) for c in d.cameras.values()]))
+        targets = orbit_cameras(args.orbit, like, radius, center=pose[:, 3])
+    else:
+        ids = args.camera or d.splits.heldout_cameras[:1] or d.camera_ids[:1]
+        unknown = [c for c in ids if c not in d.cameras]
+        if unknown:
+            raise CaptureError(d.root, f"unknown camera id(s) {unknown}")
+        targets = [d.cameras[c] for c in ids]
+    rgbs, alphas, depths = [], [], []
+    with torch.no_grad():
+        inputs = method.field_inputs(sample, images, cond_cams, pose)
+        for cam in tqdm(targets, desc="render", unit="view", disable=args.quiet):
+            idx = d.camera_index.get(cam.id) if cam.id in d.cameras else None
+            img = method.render(cam, pose, inputs, camera_index=None, depth=True)
+            if idx is not None:  # the rig camera's colour correction, over black
+                gain, bias = method.model.colour(idx)
+                img = torch.cat([img[..., :3] * gain + bias * img[..., 3:4], img[..., 3:]], -1)
+            rgbs.append(img[..., :3].numpy())
+            alphas.append(np.repeat(img[..., 3:4].numpy(), 3, -1))
+            depths.append(img[..., 4].numpy())
+    out = Path(args.out)
+    names = [c.id for c in targets]
+    written = _write(out, names, rgbs, formats, "orbit" if args.orbit else "views", args.fps)
+    written += _write(out, [f"{n}_alpha" for n in names], alphas,
+                      [f for f in formats if f in ("png", "exr")], "alpha", args.fps)
+    depth_vis = _depth_colours(depths, alphas)
+    written += _write(out, [f"{n}_depth" for n in names], depth_vis,
+                      [f for f in formats if f == "png"], "depth", args.fps)
+    if "exr" in formats:
+        from pica_mi.capture.images import write_image
+
+        for n, dep in zip(names, depths):
+            written.append(write_image(out / f"{n}_depth_mm.exr",
+                                       np.repeat(dep[..., None], 3, -1), bit_depth=32))
+    print(f"rendered {len(targets)} view(s) of the avatar from {label} -> {out} "
+          f"({len(written)} files)")
+    return 0
+
+
+def _depth_colours(depths, alphas) -> list:
+    """Depth maps (mm) as colour images: near bright, far dark, empty pixels black; one
+    range for all views."""
+    import numpy as np
+
+    vals = np.concatenate([d[a[..., 0] > 0.5] for d, a in zip(depths, alphas)] or [np.zeros(1)])
+    lo, hi = (np.percentile(vals, 2), np.percentile(vals, 98)) if vals.size > 1 else (0.0, 1.0)
+    out = []
+    for d, a in zip(depths, alphas):
+        t = 1.0 - np.clip((d - lo) / max(hi - lo, 1e-6), 0, 1)
+        img = np.stack([t, t ** 2, 0.3 + 0.7 * t * (1 - t)], -1) * a[..., :1]
+        out.append(img.astype(np.float32))
+    return out
 
 
 def _frame_arg(text: str, capture):

@@ -322,7 +322,6 @@ class _MapTaps:
     def scatter_grad(self, target, grad, active, mode) -> None:
         """Adds the bilinear share of ``grad`` (C Floats) to each corner texel of ``target``."""
         import drjit as dr
-        import mitsuba as mi
 
         C, T = self.channels, _array_type(self.channels)
         for t, w in zip(self.texels, self.weights):

@@ -15,5 +15,14 @@
 | torch -> Mitsuba bridge (one ``dr.wrap`` per render, a scene per batch element) | ``renderer.py`` |
 | plain PyTorch reference of the fields and the renderer | ``reference_torch.py`` |
 
-Not here yet: the feature extractor N_feat, the background network N_bg, the training loop.
+Training and evaluation (section 4.1):
+
+| piece | where |
+|---|---|
+| feature extractor N_feat (shallow encoder-decoder; U-Net / hourglass to re-check the choice), cNeRF's image encoder, background model (inpainted initial estimate + learned residual N_bg), per-camera gain and bias | ``networks.py`` |
+| corpus, splits (unseen identities, held-out cameras and segments, conditioning pool), samples, background estimates | ``datamanager.py`` |
+| the model, a training step (16 x 16 grid, one ray per cell, L2), predictions | ``method.py`` |
+| run folders, evaluation | ``run.py`` |
+| Table 1 and the views ablation | ``report.py`` |
+| run configuration (``small`` / ``paper``, pva or cnerf) | ``config.py`` ``PVARunConfig`` |
 """

@@ -170,3 +170,96 @@ class PVAConfig:
     @classmethod
     def small(cls) -> PVAConfig:
         return cls(PVAFieldConfig.small(), VolumeConfig.small())
+
+
+MODELS = ("pva", "cnerf")
+
+
+@dataclass
+class PVARunConfig:
+    """Everything a PVA (or cNeRF baseline) fit on a multi-identity corpus is made of.
+
+    Training (PVA section 4.1): each step draws ``batch_size`` samples, each an identity, a
+    frame, random conditioning views (their count drawn from ``train_views``; ``concat``
+    always uses ``field.n_views``) among the ``conditioning_pool`` cameras nearest the rig's
+    frontal axis, and a random target camera; the target image is cut into a
+    ``ray_grid`` x ``ray_grid`` grid with one random ray per cell; L2 photometric loss.
+    """
+
+    name: str = "small"
+    model: str = "pva"                              # pva, or the cnerf baseline
+    field: PVAFieldConfig = _default(default_factory=PVAFieldConfig.small)
+    cnerf: GlobalCodeFieldConfig = _default(default_factory=GlobalCodeFieldConfig.small)
+    volume: VolumeConfig = _default(default_factory=VolumeConfig.small)
+    features: dict = _default(default_factory=lambda: {"kind": "shallow",
+                                                       "channels": [16, 32]})
+    encoder_channels: tuple = (16, 32, 64)          # cNeRF's image encoder
+    background_residual_scale: int = 4              # N_bg residual at 1/4 resolution
+    batch_size: int = 4
+    ray_grid: int = 16
+    train_views: tuple = (1, 2, 3, 4)
+    conditioning_pool: int = 12
+    lr: float = 1e-3
+    lr_final: float = 0.1                           # lr decays to lr * lr_final at iters
+    iters: int = 6000
+    n_heldout_identities: int = 4
+    n_heldout_cameras: int = 6
+    n_heldout_segments: int = 1
+
+    def __post_init__(self):
+        self.encoder_channels = tuple(self.encoder_channels)
+        self.train_views = tuple(int(v) for v in self.train_views)
+        if self.model not in MODELS:
+            raise ValueError(f"PVA model must be one of {MODELS}, got {self.model!r}")
+        if self.batch_size < 1 or self.ray_grid < 1:
+            raise ValueError("batch_size and ray_grid must be >= 1")
+        if not self.train_views or min(self.train_views) < 1:
+            raise ValueError(f"train_views must be counts >= 1, got {self.train_views}")
+        if max(self.train_views) > self.conditioning_pool:
+            raise ValueError(f"train_views {self.train_views} exceed the conditioning pool "
+                             f"({self.conditioning_pool} cameras)")
+        if self.model == "pva" and self.field.aggregation == "concat":
+            self.train_views = (self.field.n_views,)
+
+    @property
+    def feature_config(self):
+        from pica_mi.pva.networks import FeatureExtractorConfig
+
+        return FeatureExtractorConfig(**{**self.features,
+                                         "out_channels": self.field.feature_channels})
+
+    def to_json(self) -> dict:
+        from dataclasses import asdict
+
+        return asdict(self)
+
+    @classmethod
+    def from_json(cls, d: dict) -> PVARunConfig:
+        d = dict(d)
+        d["field"] = PVAFieldConfig(**d["field"])
+        d["cnerf"] = GlobalCodeFieldConfig(**d["cnerf"])
+        d["volume"] = VolumeConfig(**{k: tuple(v) if isinstance(v, list) else v
+                                      for k, v in d["volume"].items()})
+        return cls(**d)
+
+
+def run_config(name: str, model: str = "pva", aggregation: str | None = None,
+               feature_net: str | None = None) -> PVARunConfig:
+    """``small`` (2 CPU cores) or ``paper`` (section 4.1 sizes), for ``model`` pva or cnerf."""
+    if name == "small":
+        cfg = PVARunConfig(name="small", model=model)
+    elif name == "paper":
+        cfg = PVARunConfig(name="paper", model=model, field=PVAFieldConfig.paper(),
+                           cnerf=GlobalCodeFieldConfig.paper(), volume=VolumeConfig.paper(),
+                           features={"kind": "shallow", "channels": [64, 128, 256]},
+                           encoder_channels=(64, 128, 256, 256), train_views=(2,),
+                           iters=200000, lr=5e-4, lr_final=1.0)
+    else:
+        raise ValueError(f"unknown PVA config '{name}'; choose small or paper")
+    if aggregation is not None:
+        cfg.field.aggregation = aggregation
+        cfg.field.__post_init__()
+    if feature_net is not None:
+        cfg.features = {**cfg.features, "kind": feature_net}
+    cfg.__post_init__()
+    return cfg

@@ -53,10 +53,12 @@ class VolumeRenderer:
     capture camera, differentiable w.r.t. every torch input.
 
     ``make_field()`` builds the field of a new slot; ``camera`` fixes the film size;
-    cameras must be undistorted pinholes with square pixels (Mitsuba's ``perspective``)."""
+    cameras must be undistorted pinholes with square pixels (Mitsuba's ``perspective``).
+    ``depth``: a fifth channel with the expected depth (mm, no gradient)."""
 
-    def __init__(self, make_field: Callable, volume: VolumeConfig, camera):
+    def __init__(self, make_field: Callable, volume: VolumeConfig, camera, depth: bool = False):
         self.make_field = make_field
+        self.depth = depth
         self.volume = volume
         self.size = (camera.width, camera.height)
         self._camera0 = camera
@@ -70,7 +72,8 @@ class VolumeRenderer:
             "type": "scene",
             "integrator": {"type": "pica_volume", "n_samples": int(v.n_samples),
                            "stratified": bool(v.stratified),
-                           "min_transmittance": float(v.min_transmittance)},
+                           "min_transmittance": float(v.min_transmittance),
+                           "depth": bool(self.depth)},
             "sensor": sensor_dict(self._camera0),
         })
         field = self.make_field()

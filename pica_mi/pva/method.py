@@ -1,0 +1,160 @@
+"""PVA (and the cNeRF baseline) as a trainable method: the model, one training step, and
+full-image predictions for evaluation and rendering.
+
+A training step (section 4.1): ``batch_size`` samples, each rendered at 256 rays (one random
+ray in each cell of a 16 x 16 grid over the target image) through the ``pica_volume``
+integrator, composited over the camera's background (initial estimate + learned residual)
+and colour-corrected with the camera's gain and bias; L2 against the photo's pixels.
+"""
+from __future__ import annotations
+
+import numpy as np
+import torch
+from torch import nn
+
+from pica_mi.pva.config import PVARunConfig
+from pica_mi.pva.datamanager import PVADataManager, Sample
+from pica_mi.pva.global_code import GlobalCodeField, GlobalCodeParams
+from pica_mi.pva.networks import BackgroundModel, ColourCorrection, FeatureExtractor, ImageEncoder
+from pica_mi.pva.pixel_aligned import PixelAlignedField, PixelAlignedParams
+from pica_mi.pva.renderer import VolumeRenderer, global_code_inputs, pixel_aligned_inputs
+from pica_mi.train import distributed as dist
+
+
+class PVAModel(nn.Module):
+    """Every trainable piece: the field's networks, N_feat (PVA) or the image encoder
+    (cNeRF), the background residuals and the colour correction."""
+
+    def __init__(self, cfg: PVARunConfig, initial_backgrounds: torch.Tensor):
+        super().__init__()
+        self.kind = cfg.model
+        if cfg.model == "pva":
+            self.field = PixelAlignedParams(cfg.field)
+            self.features = FeatureExtractor(cfg.feature_config)
+        else:
+            self.field = GlobalCodeParams(cfg.cnerf)
+            self.field.code.requires_grad_(False)  # the code comes from the encoder
+            self.encoder = ImageEncoder(cfg.cnerf.code_size, cfg.encoder_channels)
+        self.background = BackgroundModel(initial_backgrounds, cfg.background_residual_scale)
+        self.colour = ColourCorrection(initial_backgrounds.shape[0])
+
+
+def grid_pixels(rng: np.random.Generator, width: int, height: int, grid: int) -> np.ndarray:
+    """One random pixel in each cell of a ``grid`` x ``grid`` partition of the image: (grid^2,)
+    flat indices ``y W + x``."""
+    xs = np.linspace(0, width, grid + 1).astype(int)
+    ys = np.linspace(0, height, grid + 1).astype(int)
+    jx, jy = rng.random((grid, grid)), rng.random((grid, grid))
+    X = np.minimum(xs[:-1][None, :] + (jx * np.diff(xs)[None, :]).astype(int), width - 1)
+    Y = np.minimum(ys[:-1][:, None] + (jy * np.diff(ys)[:, None]).astype(int), height - 1)
+    return (Y * width + X).ravel().astype(np.uint32)
+
+
+class PVAMethod:
+    """Binds a corpus, its splits and a :class:`PVARunConfig` into what the trainer runs."""
+
+    def __init__(self, corpus_dir, splits, cfg: PVARunConfig, progress: bool = True,
+                 estimate_backgrounds: bool = True):
+        """``estimate_backgrounds=False`` leaves the initial backgrounds at zero (a checkpoint
+        about to be loaded holds them)."""
+        self.cfg = cfg
+        self.data = PVADataManager(corpus_dir, splits)
+        if estimate_backgrounds:
+            initial = self.data.initial_backgrounds(progress)
+        else:
+            W, H = self.data.size
+            initial = torch.zeros(len(self.data.camera_ids), 3, H, W)
+        self.model = PVAModel(cfg, initial)
+        cam0 = self.data.cameras[self.data.camera_ids[0]]
+        if cfg.model == "pva":
+            self.renderer = VolumeRenderer(lambda: PixelAlignedField(cfg.field), cfg.volume, cam0)
+        else:
+            self.renderer = VolumeRenderer(lambda: GlobalCodeField(cfg.cnerf), cfg.volume, cam0)
+        self.samples_per_step = cfg.batch_size * cfg.ray_grid ** 2
+        self._make_field = (lambda: PixelAlignedField(cfg.field)) if cfg.model == "pva" else \
+            (lambda: GlobalCodeField(cfg.cnerf))
+        self._depth_renderers: dict = {}
+
+    def depth_renderer(self, camera) -> VolumeRenderer:
+        """A renderer with the depth channel, for ``camera``'s image size."""
+        key = (camera.width, camera.height)
+        if key not in self._depth_renderers:
+            self._depth_renderers[key] = VolumeRenderer(self._make_field, self.cfg.volume,
+                                                        camera, depth=True)
+        return self._depth_renderers[key]
+
+    # ------------------------------------------------------------------ rendering
+    def field_inputs(self, sample: Sample, images: torch.Tensor | None = None,
+                     cameras=None, head_pose=None):
+        """(differentiable, constant) field inputs from the sample's conditioning views (or
+        given ``images`` (n, 3, H, W) taken by ``cameras`` at ``head_pose``)."""
+        d = self.data
+        if images is None:
+            images = d.conditioning_images(sample)
+            cameras = [d.cameras[c] for c in sample.conditioning]
+            head_pose = d.head_pose(sample.identity, sample.segment, sample.frame)
+        if self.cfg.model == "pva":
+            feats = self.model.features(images)
+            return pixel_aligned_inputs(self.model.field, feats, cameras, head_pose,
+                                        self.cfg.volume)
+        return global_code_inputs(self.model.field, self.model.encoder(images))
+
+    def render(self, target_camera, head_pose, inputs, pixels=None, seed: int = 0,
+               slot: int = 0, camera_index: int | None = None,
+               depth: bool = False) -> torch.Tensor:
+        """(H, W, 4) or (N, 1, 4) [rgb, alpha] of ``target_camera``; background and colour
+        correction of capture camera ``camera_index`` (None: black, no correction);
+        ``depth`` adds a fifth channel, the expected depth in mm (no gradient)."""
+        diff, const = inputs
+        if camera_index is None:
+            bg, gain, bias = None, None, None
+        else:
+            bg = self.model.background(camera_index)
+            gain, bias = self.model.colour(camera_index)
+        renderer = self.depth_renderer(target_camera) if depth else self.renderer
+        return renderer.render(target_camera, head_pose, diff, const, background=bg,
+                               gain=gain, bias=bias, pixels=pixels, seed=seed, slot=slot)
+
+    # ------------------------------------------------------------------ training
+    def training_step(self, step: int, rng: np.random.Generator) -> dict:
+        cfg, d = self.cfg, self.data
+        samples = d.sample(rng, cfg.batch_size, cfg.train_views)
+        W, H = d.size
+        pixels = [grid_pixels(rng, W, H, cfg.ray_grid) for _ in samples]
+        seeds = [int(rng.integers(2 ** 31)) for _ in samples]
+        mine = dist.shard(list(range(len(samples))))
+        loss, sq = 0.0, 0.0
+        for slot, b in enumerate(mine):
+            s = samples[b]
+            pose = d.head_pose(s.identity, s.segment, s.frame)
+            out = self.render(d.cameras[s.target], pose, self.field_inputs(s), pixels[b],
+                              seed=seeds[b], slot=slot, camera_index=d.camera_index[s.target])
+            gt = d.image(s.identity, s.segment, s.frame, s.target).reshape(-1, 3)[
+                torch.from_numpy(pixels[b].astype(np.int64))]
+            err = (out[:, 0, :3] - gt).pow(2).mean()
+            loss = loss + err / len(mine)
+            sq += float(err.detach()) / len(mine)
+        return {"loss": loss, "l2": loss.detach() if torch.is_tensor(loss) else loss,
+                "psnr_linear": float(-10 * np.log10(max(sq, 1e-12)))}
+
+    # ------------------------------------------------------------------ prediction
+    @torch.no_grad()
+    def predict(self, sample: Sample, seed: int = 0) -> dict:
+        """Full-image render of ``sample``: numpy rgb (H, W, 3), alpha (H, W), gt, mask."""
+        d = self.data
+        pose = d.head_pose(sample.identity, sample.segment, sample.frame)
+        img = self.render(d.cameras[sample.target], pose, self.field_inputs(sample),
+                          seed=seed, camera_index=d.camera_index[sample.target])
+        gt = d.image(sample.identity, sample.segment, sample.frame, sample.target)
+        mask = d.mask(sample.identity, sample.segment, sample.frame, sample.target)
+        return {"rgb": img[..., :3].numpy(), "alpha": img[..., 3].numpy(), "gt": gt.numpy(),
+                "mask": None if mask is None else np.asarray(mask, np.float32)}
+
+    def log_images(self, step: int) -> dict:
+        out = {}
+        for split in ("unseen-identities", "heldout-cameras"):
+            samples = self.data.samples_of(split, 2)
+            if samples:
+                p = self.predict(samples[len(samples) // 2])
+                out[split] = np.concatenate([p["gt"], np.clip(p["rgb"], 0, 1)], 1)
+        return out

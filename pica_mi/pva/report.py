@@ -1,0 +1,138 @@
+"""PVA's comparison (Table 1 of the paper) and the views ablation, from fitted runs.
+
+:func:`pva_report` evaluates each run on the ``unseen-identities`` split, with the same
+conditioning cameras for every run, and writes ``report.md`` / ``report.json``, an image
+grid per run and ``views.png`` (MSE against the number of conditioning views).
+"""
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+
+from pica_mi.capture.images import atomic_write_text
+
+COLUMNS = ("mse", "psnr", "ssim", "lpips")
+
+
+def training_summary(run_dir) -> dict:
+    """Steps and wall time of a run's training (from its ``metrics.jsonl``)."""
+    path = Path(run_dir) / "metrics.jsonl"
+    if not path.exists():
+        return {}
+    recs = [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
+    if not recs:
+        return {}
+    busy = [r.get("time") for r in recs if r.get("time") is not None]
+    return {"steps": int(recs[-1]["step"]),
+            "minutes": round((busy[-1] - busy[0]) / 60.0, 1) if len(busy) > 1 else None}
+
+
+def describe(method) -> str:
+    cfg = method.cfg
+    if cfg.model == "cnerf":
+        return "cNeRF (global identity code)"
+    agg = {"camera_summarized": "camera-summarized", "mean": "mean pooling",
+           "concat": "concatenation"}[cfg.field.aggregation]
+    return f"PVA, {agg}"
+
+
+def pva_report(runs: dict, out, views=(1, 2, 3, 4), table_views: int = 2,
+               max_images: int | None = None, lpips: str | None = "alex",
+               corpus_dir=None, progress: bool = True) -> dict:
+    """``runs``: label -> run folder. Returns (and writes) the report's data."""
+    from pica_mi.pva.run import evaluate, open_run
+
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    table, ablation, meta = {}, {}, {}
+    for label, run_dir in runs.items():
+        method = open_run(run_dir, corpus_dir=corpus_dir, progress=False)
+        cfg = method.cfg
+        fixed = cfg.model == "pva" and cfg.field.aggregation == "concat"
+        counts = [cfg.field.n_views] if fixed else list(views)
+        if table_views not in counts and not fixed:
+            counts = sorted(set(counts) | {table_views})
+        W, H = method.data.size
+        meta[label] = {"run": str(run_dir), "method": describe(method), "model": cfg.model,
+                       "aggregation": cfg.field.aggregation if cfg.model == "pva" else None,
+                       "config": cfg.name, "resolution": f"{W}x{H}",
+                       "samples_per_ray": cfg.volume.n_samples,
+                       "checkpoint_step": getattr(method, "checkpoint_step", None),
+                       **training_summary(run_dir)}
+        ablation[label] = {}
+        for n in counts:
+            t0 = time.time()
+            grid = out / f"{label}_{n}views_grid.png" if n == table_views else None
+            summary, _ = evaluate(method, "unseen-identities", n, max_images, grid_path=grid,
+                                  progress=progress, lpips=lpips)
+            summary["seconds"] = round(time.time() - t0, 1)
+            ablation[label][n] = summary
+            if n == table_views or fixed:
+                table[label] = summary
+    ref = next((lab for lab, m in meta.items() if m["model"] == "cnerf"), None)
+    if ref is not None and ref in table:
+        for label, row in table.items():
+            row["mse_vs_cnerf"] = row["mse"] / table[ref]["mse"]
+    data = {"split": "unseen-identities", "table_views": table_views, "runs": meta,
+            "table": table, "views": {lab: {str(k): v for k, v in a.items()}
+                                      for lab, a in ablation.items()}}
+    atomic_write_text(out / "report.json", json.dumps(data, indent=1, default=float))
+    atomic_write_text(out / "report.md", _markdown(data))
+    _plot_views(ablation, meta, out / "views.png")
+    return data
+
+
+def _fmt(v, digits=2) -> str:
+    if v is None or (isinstance(v, float) and not np.isfinite(v)):
+        return "-"
+    return f"{v:.{digits}f}"
+
+
+def _markdown(data: dict) -> str:
+    meta, table = data["runs"], data["table"]
+    lines = [f"# PVA on unseen identities ({data['table_views']} conditioning views)", ""]
+    first = next(iter(meta.values()), {})
+    lines.append(f"Resolution {first.get('resolution')}, {first.get('samples_per_ray')} samples "
+                 "per ray; MSE on 0-255 images (whole image), PSNR in dB, SSIM, LPIPS.")
+    lines += ["", "| method | MSE | PSNR | SSIM | LPIPS | MSE / cNeRF | images | training |",
+              "|---|---|---|---|---|---|---|---|"]
+    for label, row in table.items():
+        m = meta[label]
+        train = f"{m.get('steps', '-')} steps, {m.get('minutes', '-')} min"
+        lines.append(f"| {m['method']} (`{label}`) | {_fmt(row['mse'])} | {_fmt(row['psnr'])} | "
+                     f"{_fmt(row['ssim'], 4)} | {_fmt(row.get('lpips'), 4)} | "
+                     f"{_fmt(row.get('mse_vs_cnerf'), 3)} | {row['n_images']} | {train} |")
+    lines += ["", "## Number of conditioning views", "",
+              "| method | views | MSE | PSNR | SSIM | LPIPS |", "|---|---|---|---|---|---|"]
+    for label, per in data["views"].items():
+        for n, row in per.items():
+            lines.append(f"| {meta[label]['method']} | {n} | {_fmt(row['mse'])} | "
+                         f"{_fmt(row['psnr'])} | {_fmt(row['ssim'], 4)} | "
+                         f"{_fmt(row.get('lpips'), 4)} |")
+    return "\n".join(lines) + "\n"
+
+
+def _plot_views(ablation: dict, meta: dict, path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from pica_mi.capture.images import atomic_path
+
+    fig, ax = plt.subplots(figsize=(5, 3.5))
+    for label, per in ablation.items():
+        ns = sorted(per)
+        ax.plot(ns, [per[n]["mse"] for n in ns], "o-", label=meta[label]["method"])
+    ax.set_xlabel("conditioning views")
+    ax.set_ylabel("MSE (0-255), unseen identities")
+    ax.set_xticks(sorted({n for per in ablation.values() for n in per}))
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, dpi=120, format="png")
+    plt.close(fig)

@@ -1,0 +1,131 @@
+"""A PVA run folder: creating it (splits, configuration), reopening it, evaluating it.
+
+::
+
+    RUN/pva.json         method configuration and the corpus it was trained on
+    RUN/splits.json      held-out identities, cameras and expression segments, the
+                         conditioning pool
+    RUN/trainer.json, RUN/checkpoints/, RUN/metrics.jsonl, RUN/tensorboard/, RUN/loss.png
+                         as for every fit (:class:`pica_mi.train.Trainer`)
+"""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import torch
+
+from pica_mi.capture.images import atomic_write_text
+from pica_mi.pva.config import PVARunConfig
+from pica_mi.pva.datamanager import (PVA_SPLITS, PVASplits, corpus_path, make_pva_splits,
+                                     read_corpus)
+from pica_mi.pva.method import PVAMethod
+from pica_mi.train import CheckpointDir
+
+RUN_FILE = "pva.json"
+
+
+def is_pva_run(path) -> bool:
+    return (Path(path) / RUN_FILE).is_file()
+
+
+def create_run(corpus_dir, run_dir, cfg: PVARunConfig, seed: int = 0,
+               progress: bool = True) -> PVAMethod:
+    """Choose and record the splits and the configuration, and build the method (seeded)."""
+    from pica_mi.capture import Capture
+
+    root, names = read_corpus(corpus_dir)
+    run_dir = Path(run_dir)
+    if (run_dir / RUN_FILE).exists():
+        raise ValueError(f"{run_dir} already holds a PVA run; use --resume or another --out")
+    splits = make_pva_splits(names, Capture.open(root / names[0]), cfg.n_heldout_identities,
+                             cfg.n_heldout_cameras, cfg.n_heldout_segments,
+                             cfg.conditioning_pool, seed)
+    torch.manual_seed(seed)
+    method = PVAMethod(root, splits, cfg, progress=progress)  # reads the corpus: fail first
+    run_dir.mkdir(parents=True, exist_ok=True)
+    splits.save(run_dir / "splits.json")
+    atomic_write_text(run_dir / RUN_FILE, json.dumps({
+        "method": "pva", "corpus": corpus_path(root), "seed": seed,
+        "config": cfg.to_json()}, indent=1))
+    return method
+
+
+def read_run_info(run_dir) -> tuple[dict, PVARunConfig]:
+    path = Path(run_dir) / RUN_FILE
+    try:
+        info = json.loads(path.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise FileNotFoundError(f"{Path(run_dir)}: not a PVA run (no {RUN_FILE})") from None
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise ValueError(f"{path}: not valid JSON ({exc})") from None
+    if not isinstance(info, dict) or not isinstance(info.get("config"), dict):
+        raise ValueError(f"{path}: expected a JSON object with a 'config' object")
+    try:
+        cfg = PVARunConfig.from_json(info["config"])
+    except (KeyError, TypeError, ValueError, AttributeError) as exc:
+        problem = f"missing key {exc}" if isinstance(exc, KeyError) else str(exc)
+        raise ValueError(f"{path}: invalid PVA configuration ({problem})") from None
+    return info, cfg
+
+
+def open_run(run_dir, corpus_dir=None, load_weights: bool = True,
+             progress: bool = True) -> PVAMethod:
+    run_dir = Path(run_dir)
+    info, cfg = read_run_info(run_dir)
+    corpus = corpus_dir or info.get("corpus")
+    if not isinstance(corpus, str):
+        raise ValueError(f"{run_dir / RUN_FILE}: no 'corpus' path (give --corpus)")
+    splits = PVASplits.load(run_dir / "splits.json")
+    torch.manual_seed(info.get("seed", 0))
+    method = PVAMethod(corpus, splits, cfg, progress=progress,
+                       estimate_backgrounds=not load_weights)
+    if load_weights:
+        found = CheckpointDir(run_dir / "checkpoints").latest_good()
+        if found is None:
+            raise FileNotFoundError(f"{run_dir}: no usable checkpoint in checkpoints/")
+        _, state = found
+        method.model.load_state_dict(state["model"])
+        method.checkpoint_step = int(state["step"])
+    return method
+
+
+def evaluate(method: PVAMethod, split: str, n_views: int = 2, max_images: int | None = None,
+             grid_path=None, progress: bool = True, lpips: str | None = "alex"
+             ) -> tuple[dict, list]:
+    """Metrics of ``split`` with ``n_views`` conditioning views (MSE on 0-255 images over
+    the whole image, PSNR, SSIM, LPIPS) and the per-image list; an image grid of a few
+    samples when ``grid_path`` is given."""
+    from tqdm.auto import tqdm
+
+    from pica_mi.metrics import MetricsAccumulator, image_grid
+
+    if split not in PVA_SPLITS:
+        raise ValueError(f"unknown split '{split}'; choose one of {', '.join(PVA_SPLITS)}")
+    if method.cfg.model == "pva" and method.cfg.field.aggregation == "concat" and \
+            n_views != method.cfg.field.n_views:
+        raise ValueError(f"this run concatenates exactly {method.cfg.field.n_views} views; "
+                         f"--views {n_views} is not possible")
+    samples = method.data.samples_of(split, n_views)
+    if not samples:
+        raise ValueError(f"split {split} has no images in this run")
+    if max_images and len(samples) > max_images:
+        step = len(samples) / max_images
+        samples = [samples[int(k * step)] for k in range(max_images)]
+    acc = MetricsAccumulator(lpips=lpips)
+    rows, labels = [], []
+    pick = {int(k * len(samples) / 4) for k in range(4)}
+    for k, s in enumerate(tqdm(samples, desc=f"eval {split} ({n_views} views)",
+                               disable=not progress)):
+        p = method.predict(s)
+        acc.add(f"{s.identity}/{s.segment}/{s.frame}/{s.target}", p["rgb"], p["gt"],
+                identity=s.identity, segment=s.segment, frame=s.frame, camera=s.target)
+        if k in pick:
+            rows.append((p["gt"], p["rgb"]))
+            labels.append(f"{s.identity} {s.segment} cam {s.target}")
+    if grid_path is not None:
+        image_grid(rows, grid_path, labels=labels,
+                   title=f"{method.cfg.model.upper()}, {split}, {n_views} views")
+    summary = acc.summary()
+    summary["views"] = n_views
+    return summary, acc.per_image()

@@ -1,0 +1,220 @@
+"""PVA end to end on a tiny synthetic corpus: splits, a training step's gradients (checked
+against finite differences through N_feat, the pixel-aligned field and the integrator),
+fit / eval / render / report from the command line, and bad input."""
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+import torch
+
+
+def tiny_run_config(model="pva", aggregation="camera_summarized"):
+    from pica_mi.pva.config import GlobalCodeFieldConfig, PVAFieldConfig, PVARunConfig, VolumeConfig
+
+    field = PVAFieldConfig(feature_channels=4, aggregation=aggregation, cf_hidden=(4,), cf_out=4,
+                           n_frequencies=2, hidden=(8,))
+    return PVARunConfig(name="tiny", model=model, field=field,
+                        cnerf=GlobalCodeFieldConfig(code_size=4, n_frequencies=2, hidden=(8,)),
+                        volume=VolumeConfig(n_samples=8), features={"kind": "shallow",
+                                                                    "channels": [4, 8]},
+                        encoder_channels=(4, 8), batch_size=2, ray_grid=4, train_views=(1, 2),
+                        conditioning_pool=3, iters=4, n_heldout_identities=1,
+                        n_heldout_cameras=2)
+
+
+@pytest.fixture(scope="session")
+def tiny_corpus(tmp_path_factory, variant_name):
+    from pica_mi.synth.capture_stage import synthesize
+    from pica_mi.synth.presets import preset
+
+    cfg = preset("pva", n_identities=3, n_cameras=8, width=24, height=24, spp=2,
+                 albedo_size=64, unwrap_size=64, coarse_vertices=500)
+    return synthesize(cfg, tmp_path_factory.mktemp("pva") / "corpus", progress=False)
+
+
+@pytest.fixture(scope="session")
+def tiny_runs(tiny_corpus, tmp_path_factory, variant_name):
+    """A PVA run and a cNeRF run, 4 steps each, through the trainer."""
+    from pica_mi.pva.run import create_run
+    from pica_mi.train import Trainer, TrainerConfig
+
+    root = tmp_path_factory.mktemp("pva_runs")
+    runs = {}
+    for name, model in (("pva", "pva"), ("cnerf", "cnerf")):
+        method = create_run(tiny_corpus, root / name, tiny_run_config(model), progress=False)
+        Trainer(root / name, method, TrainerConfig(iters=4, checkpoint_every=2, log_every=1,
+                                                   image_every=0, progress=False)).fit()
+        runs[name] = root / name
+    return runs
+
+
+def test_splits_hold_out_identities_cameras_and_a_segment(tiny_corpus, variant):
+    from pica_mi.pva.datamanager import PVADataManager, read_corpus
+    from pica_mi.pva.run import create_run
+
+    method = create_run(tiny_corpus, tiny_corpus.parent / "splits_run", tiny_run_config(),
+                        progress=False)
+    sp = method.data.splits
+    _, names = read_corpus(tiny_corpus)
+    assert len(sp.heldout_identities) == 1 and sorted(sp.train_identities + sp.heldout_identities) == sorted(names)
+    assert len(sp.heldout_cameras) == 2 and not set(sp.heldout_cameras) & set(sp.conditioning_cameras)
+    assert len(sp.heldout_segments) == 1 and "neutral" not in sp.heldout_segments[0].lower()
+    rng = np.random.default_rng(0)
+    for s in method.data.sample(rng, 50, (1, 2)):
+        assert s.identity in sp.train_identities and s.segment in sp.train_segments
+        assert s.target in sp.train_cameras and s.target not in s.conditioning
+        assert set(s.conditioning) <= set(sp.conditioning_cameras)
+    unseen = method.data.samples_of("unseen-identities", 2)
+    assert unseen and all(s.identity in sp.heldout_identities and s.target in sp.heldout_cameras
+                          for s in unseen)
+    assert PVADataManager  # the module's public class
+    # backgrounds: the estimate from the frames matches the rig's clean plate where the head
+    # never is (the corners)
+    cap = method.data.captures[sp.train_identities[0]]
+    cam = method.data.camera_ids[0]
+    plate = cap.background(cam)[..., :3]
+    est = method.model.background.initial[0].permute(1, 2, 0).numpy()
+    assert np.abs(est[:3, :3] - plate[:3, :3]).max() < 0.05
+
+
+def test_grid_pixels_put_one_ray_in_each_cell():
+    from pica_mi.pva.method import grid_pixels
+
+    px = grid_pixels(np.random.default_rng(1), 64, 48, 16)
+    assert px.shape == (256,) and len(set(px.tolist())) == 256
+    x, y = px % 64, px // 64
+    cells = set(zip((x // 4).tolist(), (y // 3).tolist()))
+    assert len(cells) == 256
+
+
+@pytest.mark.parametrize("model", ["pva", "cnerf"])
+def test_training_loss_gradient_matches_finite_differences(tiny_corpus, variant, model):
+    """d(loss)/d(weights of N_feat or the encoder, the background residual, a camera gain),
+    through dr.wrap, the fused field adjoint and the integrator's replay, against central
+    differences of the same deterministic step."""
+    from pica_mi.pva.run import create_run
+
+    cfg = tiny_run_config(model)
+    cfg.volume.stratified = False
+    method = create_run(tiny_corpus, tiny_corpus.parent / f"fd_{model}", cfg, progress=False)
+    # one fixed sample; the target camera must not be the reference (its gain is fixed)
+    d = method.data
+    rng = np.random.default_rng(3)
+    samples = [s for s in d.sample(rng, 20, (2,)) if d.camera_index[s.target] != 0][:1]
+    from pica_mi.pva.method import grid_pixels
+    pixels = grid_pixels(np.random.default_rng(4), *d.size, 4)
+    s = samples[0]
+    pose = d.head_pose(s.identity, s.segment, s.frame)
+    gt = d.image(s.identity, s.segment, s.frame, s.target).reshape(-1, 3)[
+        torch.from_numpy(pixels.astype(np.int64))]
+
+    def loss():
+        out = method.render(d.cameras[s.target], pose, method.field_inputs(s), pixels,
+                            seed=1, camera_index=d.camera_index[s.target])
+        return (out[:, 0, :3] - gt).pow(2).mean()
+
+    net = method.model.features if model == "pva" else method.model.encoder
+    first = next(p for p in net.parameters() if p.ndim > 1)
+    cam = d.camera_index[s.target]
+    checks = [(first, None), (method.model.background.residual, (cam,)),
+              (method.model.colour.log_gain, (cam - 1,))]
+    method.model.zero_grad()
+    loss().backward()
+    for param, where in checks:
+        g = param.grad
+        assert g is not None and g.abs().max() > 0
+        if where is None:
+            idx = tuple(int(v) for v in np.unravel_index(int(g.abs().argmax()), g.shape))
+        else:
+            sub = g[where]
+            idx = where + tuple(int(v) for v in np.unravel_index(int(sub.abs().argmax()),
+                                                                  sub.shape))
+        eps = 1e-2 * max(1.0, float(param.detach()[idx].abs()))
+        vals = []
+        with torch.no_grad():
+            for sgn in (1, -1):
+                param[idx] += sgn * eps
+                vals.append(float(loss()))
+                param[idx] -= sgn * eps
+        fd = (vals[0] - vals[1]) / (2 * eps)
+        assert fd == pytest.approx(float(g[idx]), rel=0.1, abs=1e-6), (param.shape, idx)
+
+
+def test_fit_eval_render_report_from_the_command_line(tiny_corpus, tiny_runs, tmp_path,
+                                                      variant_name):
+    from pica_mi.capture.images import write_image
+    from pica_mi.cli.main import main
+
+    run = tmp_path / "cli_run"
+    assert main(["fit", "pva", "--corpus", str(tiny_corpus), "--out", str(run), "--iters", "3",
+                 "--samples", "8", "--ray-grid", "4", "--batch", "2", "--views", "1", "2",
+                 "--conditioning-pool", "3", "--heldout-cameras", "2",
+                 "--heldout-identities", "1", "--checkpoint-every", "2", "--quiet"]) == 0
+    lines = (run / "metrics.jsonl").read_text().splitlines()
+    assert json.loads(lines[-1])["step"] == 3
+    assert sorted(p.name for p in (run / "checkpoints").glob("*.pt"))[-1] == "step_00000003.pt"
+    info = json.loads((run / "pva.json").read_text())
+    assert info["method"] == "pva" and info["config"]["ray_grid"] == 4
+
+    out = tmp_path / "metrics.json"
+    assert main(["eval", str(tiny_runs["pva"]), "--split", "unseen-identities", "--views", "2",
+                 "--out", str(out), "--lpips", "none", "--quiet"]) == 0
+    m = json.loads(out.read_text())["unseen-identities"]
+    assert {"mse", "psnr", "ssim", "n_images"} <= set(m) and m["views"] == 2 and m["n_images"] > 0
+    assert (tmp_path / "metrics_unseen-identities_grid.png").exists()
+
+    # a new person from two posed photos
+    from pica_mi.pva.run import open_run
+    method = open_run(tiny_runs["pva"], progress=False)
+    sp = method.data.splits
+    ident = sp.heldout_identities[0]
+    seg, frame = method.data.frames(ident, sp.train_segments)[0]
+    cams = sp.conditioning_cameras[:2]
+    paths = []
+    for c in cams:
+        paths.append(str(write_image(tmp_path / f"in_{c}.exr",
+                                     method.data.image(ident, seg, frame, c).numpy())))
+    rdir = tmp_path / "render"
+    assert main(["render", "pva", str(tiny_runs["pva"]), "--inputs", *paths, "--cameras", *cams,
+                 "--orbit", "3", "--out", str(rdir), "--formats", "png,exr,gif", "--quiet"]) == 0
+    names = {p.name for p in rdir.iterdir()}
+    assert {"orbit000.png", "orbit000_alpha.png", "orbit000_depth.png", "orbit000_depth_mm.exr",
+            "orbit.gif"} <= names
+    from pica_mi.capture.images import read_image
+    depth = read_image(rdir / "orbit000_depth_mm.exr")[..., 0]
+    alpha = read_image(rdir / "orbit000_alpha.exr")[..., 0]
+    assert np.isfinite(depth).all() and (depth[alpha > 0.5] > 100).all()  # mm from the camera
+
+    rep = tmp_path / "report"
+    assert main(["report", "pva", f"pva={tiny_runs['pva']}", f"cnerf={tiny_runs['cnerf']}",
+                 "--out", str(rep), "--views", "1", "2", "--lpips", "none", "--quiet"]) == 0
+    data = json.loads((rep / "report.json").read_text())
+    assert set(data["table"]) == {"pva", "cnerf"}
+    assert data["table"]["cnerf"]["mse_vs_cnerf"] == pytest.approx(1.0)
+    assert set(data["views"]["pva"]) == {"1", "2"}
+    text = (rep / "report.md").read_text()
+    assert "cNeRF" in text and "camera-summarized" in text
+    assert (rep / "views.png").exists() and (rep / "pva_2views_grid.png").exists()
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["fit", "pva", "--corpus", "{tmp}", "--out", "{tmp}/r"], "not a corpus"),
+    (["fit", "pva", "--out", "{tmp}/r"], "--corpus is required"),
+    (["eval", "{pva}", "--split", "bogus", "--out", "{tmp}/m.json"], "unknown split 'bogus'"),
+    (["eval", "{pva}", "--split", "unseen-identities", "--views", "9", "--out", "{tmp}/m.json",
+      "--lpips", "none"], "conditioning pool has 3 cameras"),
+    (["render", "pva", "{pva}", "--inputs", "{tmp}/a.png", "--out", "{tmp}/o"],
+     "need as many --cameras"),
+    (["render", "pva", "{tmp}", "--out", "{tmp}/o"], "not a PVA run"),
+    (["report", "pva", "{tmp}", "--out", "{tmp}/o"], "not a PVA run"),
+])
+def test_bad_input_gives_one_error_line(tiny_runs, tmp_path, capsys, argv, message):
+    from pica_mi.cli.main import main
+
+    argv = [a.replace("{tmp}", str(tmp_path)).replace("{pva}", str(tiny_runs["pva"]))
+            for a in argv]
+    assert main(argv) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("pica-mi: error:") and message in err[0], err
