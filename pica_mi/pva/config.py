@@ -11,7 +11,9 @@ vectors (``mlp_backend="coopvec"``, differentiated by Dr.Jit's AD: the GPU path)
 
 ``small()`` fits 2 CPU cores: l = 4, d = 8, N_cf 15 -> 8 -> 8, a 32 -> 16 -> 16 -> 4 radiance
 network (1,068 weights in all) in plain Dr.Jit arithmetic with the hand-written fused
-backward (``mlp_backend="fused"``), 64 samples per ray.
+backward (``mlp_backend="fused"``), 64 samples per ray, and densities scaled by 10 (``sigma =
+10 softplus(raw)``: with Adam's bounded steps an unscaled density needs thousands of steps to
+make a head opaque, and the network meanwhile learns to see the background through it).
 """
 from __future__ import annotations
 
@@ -46,6 +48,7 @@ class PVAFieldConfig:
     skips: tuple = ()                  # hidden layers that read [h, input] (NeRF: (5,))
     density_activation: str = "softplus"
     density_bias: float = 0.0          # added to the raw density before the activation
+    density_scale: float = 1.0         # sigma = scale * activation(raw + bias)
     mlp_backend: str = "fused"
 
     def __post_init__(self):
@@ -68,7 +71,7 @@ class PVAFieldConfig:
 
     @classmethod
     def small(cls) -> PVAFieldConfig:
-        return cls()
+        return cls(density_scale=10.0)
 
     @property
     def feature_size(self) -> int:
@@ -115,6 +118,7 @@ class GlobalCodeFieldConfig:
     skips: tuple = ()
     density_activation: str = "softplus"
     density_bias: float = 0.0
+    density_scale: float = 1.0
     mlp_backend: str = "fused"
 
     def __post_init__(self):
@@ -131,7 +135,7 @@ class GlobalCodeFieldConfig:
 
     @classmethod
     def small(cls) -> GlobalCodeFieldConfig:
-        return cls()
+        return cls(density_scale=10.0)
 
     def radiance_spec(self) -> MLPSpec:
         n_in = encoded_size(self.n_frequencies, self.include_input) + self.code_size
@@ -199,7 +203,7 @@ class PVARunConfig:
     ray_grid: int = 16
     train_views: tuple = (1, 2, 3, 4)
     conditioning_pool: int = 12
-    lr: float = 1e-3
+    lr: float = 2e-3
     lr_final: float = 0.1                           # lr decays to lr * lr_final at iters
     iters: int = 6000
     n_heldout_identities: int = 4

@@ -190,16 +190,19 @@ class PVADataManager:
         return [(s, f) for s in segments if s in segs for f in segs[s]]
 
     # ------------------------------------------------------------------ background
-    def initial_backgrounds(self, progress: bool = True) -> torch.Tensor:
-        """(n_cams, 3, H, W): per camera, the mean over the training frames of the pixels
-        outside the head mask; pixels the head always covers are inpainted from the nearest
-        observed ones (then lightly smoothed). Without masks, a camera's background plate is
-        used when there is one, else the per-pixel median of its frames."""
+    def initial_backgrounds(self, progress: bool = True) -> tuple[torch.Tensor, torch.Tensor]:
+        """``(estimate (n_cams, 3, H, W), observed (n_cams, 1, H, W))``: per camera, the mean
+        over the training frames of the pixels outside the head mask, and the fraction of
+        frames in which each pixel was background; pixels the head always covers are
+        inpainted from the nearest observed ones (then lightly smoothed). Without masks, a
+        camera's background plate is used when there is one, else the per-pixel median of
+        its frames, and every pixel counts as observed."""
         from scipy.ndimage import distance_transform_edt, gaussian_filter
         from tqdm.auto import tqdm
 
         W, H = self.size
         out = np.zeros((len(self.camera_ids), 3, H, W), np.float32)
+        observed = np.ones((len(self.camera_ids), 1, H, W), np.float32)
         frames = [(i, s, f) for i in self.splits.train_identities
                   for s, f in self.frames(i, self.splits.train_segments)]
         for k, cam in enumerate(tqdm(self.camera_ids, desc="background estimates",
@@ -221,6 +224,7 @@ class PVADataManager:
                 bg = plate[..., :3] if plate is not None else np.median(np.stack(stack), 0)
             else:
                 seen = wsum > 0.5
+                observed[k, 0] = wsum / max(len(frames), 1)
                 bg = acc / np.maximum(wsum, 1e-6)[..., None]
                 if not seen.any():
                     bg[:] = 0.0
@@ -230,7 +234,7 @@ class PVADataManager:
                     smooth = np.stack([gaussian_filter(filled[..., c], 1.5) for c in range(3)], -1)
                     bg = np.where(seen[..., None], bg, smooth)
             out[k] = np.transpose(bg, (2, 0, 1))
-        return torch.tensor(out)
+        return torch.tensor(out), torch.tensor(observed)
 
     # ------------------------------------------------------------------ samples
     def sample(self, rng: np.random.Generator, n: int, view_counts: tuple) -> list[Sample]:

@@ -81,7 +81,8 @@ class GlobalCodeField(Field):
             raw, saved = net(inp), None
         else:
             raw, saved = forward(w, inp, self.spec, 0, keep)
-        sigma, rgb = output_activations(raw, cfg.density_activation, cfg.density_bias)
+        sigma, rgb = output_activations(raw, cfg.density_activation, cfg.density_bias,
+                                        cfg.density_scale)
         return sigma, rgb, (saved, raw, rgb)
 
     def eval(self, x, d, active=True):
@@ -134,7 +135,7 @@ class _GlobalCodeAdjoint(FieldAdjoint):
         mlp_saved, raw, rgb = saved
         acc = list(acc)
         delta = output_adjoint(raw, rgb, d_sigma, [d_rgb.x, d_rgb.y, d_rgb.z],
-                               cfg.density_activation, cfg.density_bias)
+                               cfg.density_activation, cfg.density_bias, cfg.density_scale)
         g_in = backward(f._scalars, mlp_saved, delta, acc, f.spec, 0, self.need)
         for k in range(cfg.code_size):
             acc[self.n_w + k] = acc[self.n_w + k] + g_in[f.n_pos + k]

@@ -25,7 +25,8 @@ class PVAModel(nn.Module):
     """Every trainable piece: the field's networks, N_feat (PVA) or the image encoder
     (cNeRF), the background residuals and the colour correction."""
 
-    def __init__(self, cfg: PVARunConfig, initial_backgrounds: torch.Tensor):
+    def __init__(self, cfg: PVARunConfig, initial_backgrounds: torch.Tensor,
+                 observed: torch.Tensor | None = None):
         super().__init__()
         self.kind = cfg.model
         if cfg.model == "pva":
@@ -35,7 +36,8 @@ class PVAModel(nn.Module):
             self.field = GlobalCodeParams(cfg.cnerf)
             self.field.code.requires_grad_(False)  # the code comes from the encoder
             self.encoder = ImageEncoder(cfg.cnerf.code_size, cfg.encoder_channels)
-        self.background = BackgroundModel(initial_backgrounds, cfg.background_residual_scale)
+        self.background = BackgroundModel(initial_backgrounds, observed,
+                                          cfg.background_residual_scale)
         self.colour = ColourCorrection(initial_backgrounds.shape[0])
 
 
@@ -60,11 +62,12 @@ class PVAMethod:
         self.cfg = cfg
         self.data = PVADataManager(corpus_dir, splits)
         if estimate_backgrounds:
-            initial = self.data.initial_backgrounds(progress)
+            initial, observed = self.data.initial_backgrounds(progress)
         else:
             W, H = self.data.size
             initial = torch.zeros(len(self.data.camera_ids), 3, H, W)
-        self.model = PVAModel(cfg, initial)
+            observed = torch.ones(len(self.data.camera_ids), 1, H, W)
+        self.model = PVAModel(cfg, initial, observed)
         cam0 = self.data.cameras[self.data.camera_ids[0]]
         if cfg.model == "pva":
             self.renderer = VolumeRenderer(lambda: PixelAlignedField(cfg.field), cfg.volume, cam0)

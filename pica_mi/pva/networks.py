@@ -7,7 +7,10 @@
 - :class:`ImageEncoder`: cNeRF's identity encoder, images -> one global code (mean over views).
 - :class:`BackgroundModel` (section 3.5): I_bg = an inpainted initial estimate per camera
   (a buffer, from the capture's frames with the head masked out) + a learned per-camera
-  residual N_bg(C_i) (a low-resolution image per camera, upsampled, starting at zero).
+  residual N_bg(C_i) (a low-resolution image per camera, upsampled, starting at zero),
+  applied only where the background was seen: a residual free to act where the head always
+  is learns the training people's mean head instead (the field then stays transparent and
+  every new view, without that residual, shows the background through the head).
 - :class:`ColourCorrection` (section 3.5): a learned gain and bias per camera; the first camera
   is the reference (gain 1, bias 0, not learned) so that colour and field are not ambiguous.
 """
@@ -97,12 +100,18 @@ class ImageEncoder(nn.Module):
 
 
 class BackgroundModel(nn.Module):
-    """I_bg per camera: ``initial`` (n_cams, 3, H, W) buffer + upsampled learned residual."""
+    """I_bg per camera: ``initial`` (n_cams, 3, H, W) + ``observed`` (n_cams, 1, H, W) x the
+    upsampled learned residual, ``observed`` being the fraction of training frames in which
+    the pixel was background (the residual acts fully only where it nearly always was)."""
 
-    def __init__(self, initial: torch.Tensor, residual_scale: int = 4):
+    def __init__(self, initial: torch.Tensor, observed: torch.Tensor | None = None,
+                 residual_scale: int = 4):
         super().__init__()
         n, _, H, W = initial.shape
+        if observed is None:
+            observed = torch.ones(n, 1, H, W)
         self.register_buffer("initial", initial.clone())
+        self.register_buffer("residual_weight", ((observed - 0.5) / 0.45).clamp(0, 1))
         self.residual = nn.Parameter(torch.zeros(n, 3, max(1, H // residual_scale),
                                                  max(1, W // residual_scale)))
 
@@ -111,7 +120,7 @@ class BackgroundModel(nn.Module):
         init = self.initial[camera_index]
         res = F.interpolate(self.residual[camera_index:camera_index + 1], size=init.shape[-2:],
                             mode="bilinear", align_corners=False)[0]
-        return (init + res).permute(1, 2, 0)
+        return (init + self.residual_weight[camera_index] * res).permute(1, 2, 0)
 
 
 class ColourCorrection(nn.Module):

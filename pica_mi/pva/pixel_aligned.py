@@ -5,7 +5,7 @@ For a volume point X: project it into every conditioning view (eq. 3,
 the projection (eq. 4; OpenCV pixel centres, clamped to the border like ``grid_sample``'s
 ``padding_mode="border"``), aggregate the views (:mod:`pica_mi.pva.aggregation`) and run the
 radiance network N on ``[phi(X), f_X]`` (plus ``phi_dir(d)`` when view dependent):
-``rgb = sigmoid(N_0..2)``, ``sigma = softplus(N_3 + density_bias)`` (or ReLU).
+``rgb = sigmoid(N_0..2)``, ``sigma = density_scale * softplus(N_3 + density_bias)`` (or ReLU).
 
 - :class:`PixelAlignedParams`: the torch parameters (N, and N_cf for ``camera_summarized``);
   flat layout ``[N's weights, N_cf's weights]``.
@@ -80,7 +80,8 @@ def reduce_lanes(acc: list):
     return total if 4 * packets == P else dr.gather(mi.Float, total, dr.arange(mi.UInt32, P))
 
 
-def output_activations(raw: list, density_activation: str, density_bias: float):
+def output_activations(raw: list, density_activation: str, density_bias: float,
+                       density_scale: float = 1.0):
     """(sigma, [r, g, b]) from the network's 4 raw outputs."""
     import drjit as dr
 
@@ -92,14 +93,16 @@ def output_activations(raw: list, density_activation: str, density_bias: float):
         # softplus, linear above 20 like torch's; no abs/max kink, so that Dr.Jit's AD gives
         # the right derivative (1/2) at a == 0, which dead ReLUs and a zero bias produce
         sigma = dr.select(a > 20.0, a, dr.log(1.0 + dr.exp(dr.minimum(a, 20.0))))
-    return sigma, rgb
+    return sigma * density_scale if density_scale != 1.0 else sigma, rgb
 
 
 def output_adjoint(raw: list, rgb: list, d_sigma, d_rgb: list, density_activation: str,
-                   density_bias: float) -> list:
+                   density_bias: float, density_scale: float = 1.0) -> list:
     """dL/d(raw outputs) from dL/dsigma and dL/drgb."""
     import drjit as dr
 
+    if density_scale != 1.0:
+        d_sigma = d_sigma * density_scale
     delta = [g * c * (1.0 - c) for g, c in zip(d_rgb, rgb)]
     a = raw[3] + density_bias
     if density_activation == "relu":
@@ -256,7 +259,8 @@ class PixelAlignedField(Field):
             raw, mlp_saved = net(inp), None
         else:
             raw, mlp_saved = forward(w, inp, self.spec, 0, keep)
-        sigma, rgb = output_activations(raw, cfg.density_activation, cfg.density_bias)
+        sigma, rgb = output_activations(raw, cfg.density_activation, cfg.density_bias,
+                                        cfg.density_scale)
         saved = (taps, agg_saved, mlp_saved, raw, rgb) if keep else None
         return sigma, rgb, saved
 
@@ -321,7 +325,7 @@ class _PixelAlignedAdjoint(FieldAdjoint):
         taps, agg_saved, mlp_saved, raw, rgb = saved
         acc = list(acc)
         delta = output_adjoint(raw, rgb, d_sigma, [d_rgb.x, d_rgb.y, d_rgb.z],
-                               cfg.density_activation, cfg.density_bias)
+                               cfg.density_activation, cfg.density_bias, cfg.density_scale)
         g_in = backward(f._scalars, mlp_saved, delta, acc, f.spec, 0, self.need)
         g_f = g_in[self.n_pos:self.n_pos + self.n_feat]
         per_view = aggregate_backward(cfg.aggregation, g_f, agg_saved, f._scalars, acc,

@@ -16,12 +16,13 @@ from pica_mi.pva.mlp import torch_forward
 from pica_mi.pva.sampling import box_span_torch, sample_positions_torch
 
 
-def output_activations_torch(raw: torch.Tensor, density_activation: str, density_bias: float):
+def output_activations_torch(raw: torch.Tensor, density_activation: str, density_bias: float,
+                             density_scale: float = 1.0):
     """raw (N, 4) -> sigma (N,), rgb (N, 3)."""
     rgb = torch.sigmoid(raw[:, :3])
     a = raw[:, 3] + density_bias
     sigma = torch.relu(a) if density_activation == "relu" else F.softplus(a)
-    return sigma, rgb
+    return sigma * density_scale, rgb
 
 
 def sample_features_torch(features: torch.Tensor, projections: torch.Tensor,
@@ -59,7 +60,8 @@ def pixel_aligned_field_torch(params, x: torch.Tensor, d: torch.Tensor, features
     if cfg.view_dependent:
         parts.append(encode_torch(d, cfg.n_dir_frequencies))
     raw = torch_forward(flat[:spec.n_weights], spec, torch.cat(parts, 1))
-    return output_activations_torch(raw, cfg.density_activation, cfg.density_bias)
+    return output_activations_torch(raw, cfg.density_activation, cfg.density_bias,
+                                    cfg.density_scale)
 
 
 def global_code_field_torch(params, x: torch.Tensor, d: torch.Tensor,
@@ -70,7 +72,8 @@ def global_code_field_torch(params, x: torch.Tensor, d: torch.Tensor,
     inp = torch.cat([encode_torch(x, cfg.n_frequencies, cfg.include_input),
                      code[None].expand(x.shape[0], -1)], 1)
     raw = params.radiance(inp)
-    return output_activations_torch(raw, cfg.density_activation, cfg.density_bias)
+    return output_activations_torch(raw, cfg.density_activation, cfg.density_bias,
+                                    cfg.density_scale)
 
 
 def render_rays_torch(field_fn, origins: torch.Tensor, directions: torch.Tensor, u: torch.Tensor,

@@ -77,6 +77,13 @@ def test_splits_hold_out_identities_cameras_and_a_segment(tiny_corpus, variant):
     plate = cap.background(cam)[..., :3]
     est = method.model.background.initial[0].permute(1, 2, 0).numpy()
     assert np.abs(est[:3, :3] - plate[:3, :3]).max() < 0.05
+    # the learned residual acts where the background was seen, never where the head always is
+    weight = method.model.background.residual_weight[0, 0].numpy()
+    masks = [method.data.mask(i, s, f, cam) for i in sp.train_identities
+             for s, f in method.data.frames(i, sp.train_segments)]
+    always_head = np.min(np.stack(masks), 0) > 0.99
+    assert always_head.any() and (weight[always_head] == 0).all()
+    assert weight[0, 0] == 1.0
 
 
 def test_grid_pixels_put_one_ray_in_each_cell():

@@ -29,6 +29,7 @@ def test_forward_matches_torch_reference(aggregation):
 
 @pytest.mark.parametrize("aggregation,fused,extra", [
     ("camera_summarized", True, {}), ("camera_summarized", False, {}),
+    ("camera_summarized", True, {"density_scale": 6.0, "density_bias": -1.0}),
     ("concat", True, {"feature_channels": 3, "view_dependent": True, "include_input": True}),
     ("mean", False, {"density_activation": "relu"})])
 def test_gradients_match_torch_reference(aggregation, fused, extra, loss_weights):
