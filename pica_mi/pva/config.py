@@ -13,7 +13,10 @@ vectors (``mlp_backend="coopvec"``, differentiated by Dr.Jit's AD: the GPU path)
 network (1,068 weights in all) in plain Dr.Jit arithmetic with the hand-written fused
 backward (``mlp_backend="fused"``), 64 samples per ray, and densities scaled by 10 (``sigma =
 10 softplus(raw)``: with Adam's bounded steps an unscaled density needs thousands of steps to
-make a head opaque, and the network meanwhile learns to see the background through it).
+make a head opaque, and the network meanwhile learns to see the background through it),
+starting low (raw bias -4, sigma 0.18): a volume that starts as fog is first cleared
+everywhere, and once every ray is transparent no colour gradient is left to bring the head
+back.
 """
 from __future__ import annotations
 
@@ -49,6 +52,7 @@ class PVAFieldConfig:
     density_activation: str = "softplus"
     density_bias: float = 0.0          # added to the raw density before the activation
     density_scale: float = 1.0         # sigma = scale * activation(raw + bias)
+    density_init: float = 0.0          # initial bias of the raw density output (no kernel change)
     mlp_backend: str = "fused"
 
     def __post_init__(self):
@@ -71,7 +75,7 @@ class PVAFieldConfig:
 
     @classmethod
     def small(cls) -> PVAFieldConfig:
-        return cls(density_scale=10.0)
+        return cls(density_scale=10.0, density_init=-4.0)
 
     @property
     def feature_size(self) -> int:
@@ -119,6 +123,7 @@ class GlobalCodeFieldConfig:
     density_activation: str = "softplus"
     density_bias: float = 0.0
     density_scale: float = 1.0
+    density_init: float = 0.0
     mlp_backend: str = "fused"
 
     def __post_init__(self):
@@ -135,7 +140,7 @@ class GlobalCodeFieldConfig:
 
     @classmethod
     def small(cls) -> GlobalCodeFieldConfig:
-        return cls(density_scale=10.0)
+        return cls(density_scale=10.0, density_init=-4.0)
 
     def radiance_spec(self) -> MLPSpec:
         n_in = encoded_size(self.n_frequencies, self.include_input) + self.code_size

@@ -34,7 +34,7 @@ class GlobalCodeParams(nn.Module):
     def __init__(self, cfg: GlobalCodeFieldConfig):
         super().__init__()
         self.cfg = cfg
-        self.radiance = MLPParams(cfg.radiance_spec())
+        self.radiance = MLPParams(cfg.radiance_spec(), out_bias=[0.0, 0.0, 0.0, cfg.density_init])
         self.code = nn.Parameter(torch.randn(cfg.code_size) * 0.1)
 
     def flat_weights(self) -> torch.Tensor:

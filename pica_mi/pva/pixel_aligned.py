@@ -42,7 +42,7 @@ class PixelAlignedParams(nn.Module):
     def __init__(self, cfg: PVAFieldConfig):
         super().__init__()
         self.cfg = cfg
-        self.radiance = MLPParams(cfg.radiance_spec())
+        self.radiance = MLPParams(cfg.radiance_spec(), out_bias=[0.0, 0.0, 0.0, cfg.density_init])
         cf = cfg.cf_spec()
         self.cf = MLPParams(cf) if cf is not None else None
 
