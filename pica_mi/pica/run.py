@@ -19,7 +19,8 @@ from pica_mi.capture import Capture
 from pica_mi.capture.images import atomic_write_text
 from pica_mi.pica.config import PiCAConfig
 from pica_mi.pica.method import PiCAMethod
-from pica_mi.train import CheckpointDir, Splits, make_splits
+from pica_mi.train import Splits, make_splits
+from pica_mi.train.runs import load_newest_weights, read_run_file
 
 RUN_FILE = "pica.json"
 
@@ -59,21 +60,7 @@ def create_run(capture_dir, run_dir, cfg: PiCAConfig, seed: int = 0,
 def read_run_info(run_dir) -> tuple[dict, PiCAConfig]:
     """``RUN/pica.json`` and the :class:`PiCAConfig` in it; ValueError naming the file when
     it is not valid JSON or lacks / garbles the configuration."""
-    path = Path(run_dir) / RUN_FILE
-    try:
-        info = json.loads(path.read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise FileNotFoundError(f"{Path(run_dir)}: not a PiCA run (no {RUN_FILE})") from None
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise ValueError(f"{path}: not valid JSON ({exc})") from None
-    if not isinstance(info, dict) or not isinstance(info.get("config"), dict):
-        raise ValueError(f"{path}: expected a JSON object with a 'config' object")
-    try:
-        cfg = PiCAConfig.from_json(info["config"])
-    except (KeyError, TypeError, ValueError, AttributeError) as exc:
-        problem = f"missing key {exc}" if isinstance(exc, KeyError) else str(exc)
-        raise ValueError(f"{path}: invalid PiCA configuration ({problem})") from None
-    return info, cfg
+    return read_run_file(run_dir, RUN_FILE, "PiCA", PiCAConfig.from_json)
 
 
 def _check_splits(splits: Splits, capture, path: Path) -> None:
@@ -101,12 +88,7 @@ def open_run(run_dir, capture_dir=None, load_weights: bool = True) -> PiCAMethod
     torch.manual_seed(info.get("seed", 0))
     method = PiCAMethod(capture, splits, cfg)
     if load_weights:
-        found = CheckpointDir(run_dir / "checkpoints").latest_good()
-        if found is None:
-            raise FileNotFoundError(f"{run_dir}: no usable checkpoint in checkpoints/")
-        path, state = found
-        method.model.load_state_dict(state["model"])
-        method.checkpoint_step = int(state["step"])
+        load_newest_weights(method, run_dir)
     return method
 
 

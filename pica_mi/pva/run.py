@@ -20,7 +20,7 @@ from pica_mi.pva.config import PVARunConfig
 from pica_mi.pva.datamanager import (PVA_SPLITS, PVASplits, corpus_path, make_pva_splits,
                                      read_corpus)
 from pica_mi.pva.method import PVAMethod
-from pica_mi.train import CheckpointDir
+from pica_mi.train.runs import load_newest_weights, read_run_file
 
 RUN_FILE = "pva.json"
 
@@ -52,21 +52,8 @@ def create_run(corpus_dir, run_dir, cfg: PVARunConfig, seed: int = 0,
 
 
 def read_run_info(run_dir) -> tuple[dict, PVARunConfig]:
-    path = Path(run_dir) / RUN_FILE
-    try:
-        info = json.loads(path.read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise FileNotFoundError(f"{Path(run_dir)}: not a PVA run (no {RUN_FILE})") from None
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise ValueError(f"{path}: not valid JSON ({exc})") from None
-    if not isinstance(info, dict) or not isinstance(info.get("config"), dict):
-        raise ValueError(f"{path}: expected a JSON object with a 'config' object")
-    try:
-        cfg = PVARunConfig.from_json(info["config"])
-    except (KeyError, TypeError, ValueError, AttributeError) as exc:
-        problem = f"missing key {exc}" if isinstance(exc, KeyError) else str(exc)
-        raise ValueError(f"{path}: invalid PVA configuration ({problem})") from None
-    return info, cfg
+    """``RUN/pva.json`` and the :class:`PVARunConfig` in it (see :func:`read_run_file`)."""
+    return read_run_file(run_dir, RUN_FILE, "PVA", PVARunConfig.from_json)
 
 
 def open_run(run_dir, corpus_dir=None, load_weights: bool = True,
@@ -81,12 +68,7 @@ def open_run(run_dir, corpus_dir=None, load_weights: bool = True,
     method = PVAMethod(corpus, splits, cfg, progress=progress,
                        estimate_backgrounds=not load_weights)
     if load_weights:
-        found = CheckpointDir(run_dir / "checkpoints").latest_good()
-        if found is None:
-            raise FileNotFoundError(f"{run_dir}: no usable checkpoint in checkpoints/")
-        _, state = found
-        method.model.load_state_dict(state["model"])
-        method.checkpoint_step = int(state["step"])
+        load_newest_weights(method, run_dir)
     return method
 
 
