@@ -476,12 +476,12 @@ def test_warns_on_overlapping_uv_charts(sphere_head):
         make_albedo(sphere_head, 0, 64)
 
 
-def test_save_previews(ict_head, albedos):
+def test_save_previews(ict_head, albedos, tmp_path):
     from PIL import Image
 
     for seed in (0, 1, 2):
         a = albedos.get(ict_head, "ict", seed)
-        path = Path(f"/tmp/albedo_preview_{seed}.png")
+        path = tmp_path / f"albedo_preview_{seed}.png"
         Image.fromarray(srgb_preview(a)).save(path)
         back = np.asarray(Image.open(path))
         assert back.shape == (SIZE, SIZE, 3) and back.std() > 5
