@@ -76,6 +76,8 @@ def pva_report(runs: dict, out, views=(1, 2, 3, 4), table_views: int = 2,
     if ref is not None and ref in table:
         for label, row in table.items():
             row["mse_vs_cnerf"] = row["mse"] / table[ref]["mse"]
+            if "mse_face" in row and "mse_face" in table[ref]:
+                row["mse_face_vs_cnerf"] = row["mse_face"] / table[ref]["mse_face"]
     data = {"split": "unseen-identities", "table_views": table_views, "runs": meta,
             "table": table, "views": {lab: {str(k): v for k, v in a.items()}
                                       for lab, a in ablation.items()}}
@@ -96,15 +98,17 @@ def _markdown(data: dict) -> str:
     lines = [f"# PVA on unseen identities ({data['table_views']} conditioning views)", ""]
     first = next(iter(meta.values()), {})
     lines.append(f"Resolution {first.get('resolution')}, {first.get('samples_per_ray')} samples "
-                 "per ray; MSE on 0-255 images (whole image), PSNR in dB, SSIM, LPIPS.")
-    lines += ["", "| method | MSE | PSNR | SSIM | LPIPS | MSE / cNeRF | images | training |",
-              "|---|---|---|---|---|---|---|---|"]
+                 "per ray; MSE on 0-255 images (whole image; 'face': over the head mask), PSNR "
+                 "in dB, SSIM, LPIPS.")
+    lines += ["", "| method | MSE | PSNR | SSIM | LPIPS | MSE / cNeRF | MSE face | face / cNeRF "
+              "| images | training |", "|---|---|---|---|---|---|---|---|---|---|"]
     for label, row in table.items():
         m = meta[label]
         train = f"{m.get('steps', '-')} steps, {m.get('minutes', '-')} min"
         lines.append(f"| {m['method']} (`{label}`) | {_fmt(row['mse'])} | {_fmt(row['psnr'])} | "
                      f"{_fmt(row['ssim'], 4)} | {_fmt(row.get('lpips'), 4)} | "
-                     f"{_fmt(row.get('mse_vs_cnerf'), 3)} | {row['n_images']} | {train} |")
+                     f"{_fmt(row.get('mse_vs_cnerf'), 3)} | {_fmt(row.get('mse_face'))} | "
+                     f"{_fmt(row.get('mse_face_vs_cnerf'), 3)} | {row['n_images']} | {train} |")
     lines += ["", "## Number of conditioning views", "",
               "| method | views | MSE | PSNR | SSIM | LPIPS |", "|---|---|---|---|---|---|"]
     for label, per in data["views"].items():

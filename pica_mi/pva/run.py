@@ -76,11 +76,13 @@ def evaluate(method: PVAMethod, split: str, n_views: int = 2, max_images: int | 
              grid_path=None, progress: bool = True, lpips: str | None = "alex"
              ) -> tuple[dict, list]:
     """Metrics of ``split`` with ``n_views`` conditioning views (MSE on 0-255 images over
-    the whole image, PSNR, SSIM, LPIPS) and the per-image list; an image grid of a few
-    samples when ``grid_path`` is given."""
+    the whole image, PSNR, SSIM, LPIPS; and ``mse_face``, the MSE over the head mask, where
+    the corpus has masks) and the per-image list; an image grid of a few samples when
+    ``grid_path`` is given."""
     from tqdm.auto import tqdm
 
     from pica_mi.metrics import MetricsAccumulator, image_grid
+    from pica_mi.metrics.image_metrics import mse_255
 
     if split not in PVA_SPLITS:
         raise ValueError(f"unknown split '{split}'; choose one of {', '.join(PVA_SPLITS)}")
@@ -100,8 +102,9 @@ def evaluate(method: PVAMethod, split: str, n_views: int = 2, max_images: int | 
     for k, s in enumerate(tqdm(samples, desc=f"eval {split} ({n_views} views)",
                                disable=not progress)):
         p = method.predict(s)
+        extra = {} if p["mask"] is None else {"mse_face": mse_255(p["rgb"], p["gt"], p["mask"])}
         acc.add(f"{s.identity}/{s.segment}/{s.frame}/{s.target}", p["rgb"], p["gt"],
-                identity=s.identity, segment=s.segment, frame=s.frame, camera=s.target)
+                identity=s.identity, segment=s.segment, frame=s.frame, camera=s.target, **extra)
         if k in pick:
             rows.append((p["gt"], p["rgb"]))
             labels.append(f"{s.identity} {s.segment} cam {s.target}")

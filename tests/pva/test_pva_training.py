@@ -200,6 +200,9 @@ def test_fit_eval_render_report_from_the_command_line(tiny_corpus, tiny_runs, tm
     data = json.loads((rep / "report.json").read_text())
     assert set(data["table"]) == {"pva", "cnerf"}
     assert data["table"]["cnerf"]["mse_vs_cnerf"] == pytest.approx(1.0)
+    assert data["table"]["cnerf"]["mse_face_vs_cnerf"] == pytest.approx(1.0)
+    # the face is where the error is: its MSE exceeds the whole image's
+    assert data["table"]["pva"]["mse_face"] > data["table"]["pva"]["mse"]
     assert set(data["views"]["pva"]) == {"1", "2"}
     text = (rep / "report.md").read_text()
     assert "cNeRF" in text and "camera-summarized" in text
