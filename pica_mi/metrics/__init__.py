@@ -13,7 +13,7 @@ from pica_mi.metrics.image_metrics import (SSIM_K1, SSIM_K2, SSIM_WIN, image_met
                                            lpips_255, mse_255, psnr_from_mse, ssim_255, to_255)
 from pica_mi.metrics.lpips import (LPIPS, LPIPSWeightsMissing, default_lpips_cache,
                                    fetch_lpips_weights, lpips_distance)
-from pica_mi.metrics.report import (MetricsAccumulator, error_heatmap, image_grid,
+from pica_mi.metrics.report import (MetricsAccumulator, error_heatmap, evenly_spaced, image_grid,
                                     markdown_table, per_image_path, read_metrics_json,
                                     turntable, write_metrics_json)
 
@@ -22,4 +22,4 @@ __all__ = ["to_255", "mse_255", "psnr_from_mse", "ssim_255", "image_metrics",
            "LPIPS", "lpips_distance", "LPIPSWeightsMissing", "fetch_lpips_weights",
            "default_lpips_cache",
            "MetricsAccumulator", "write_metrics_json", "read_metrics_json", "per_image_path",
-           "markdown_table", "error_heatmap", "image_grid", "turntable"]
+           "markdown_table", "error_heatmap", "image_grid", "turntable", "evenly_spaced"]

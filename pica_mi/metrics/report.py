@@ -38,6 +38,16 @@ def _is_number(v) -> bool:
     return isinstance(v, (int, float, np.integer, np.floating)) and not isinstance(v, bool)
 
 
+def evenly_spaced(items: Sequence, n: int | None) -> list:
+    """At most ``n`` of ``items``, evenly spaced over the list (all of them when ``n`` is None
+    or not smaller)."""
+    items = list(items)
+    if not n or len(items) <= n:
+        return items
+    step = len(items) / n
+    return [items[int(k * step)] for k in range(n)]
+
+
 class MetricsAccumulator:
     """Per-image metrics of one split (e.g. ``"test"``) and their summary.
 

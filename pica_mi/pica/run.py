@@ -100,14 +100,12 @@ def evaluate(method: PiCAMethod, split: str, max_images: int | None = None,
     an image grid of a few views when ``grid_path`` is given."""
     from tqdm.auto import tqdm
 
-    from pica_mi.metrics import MetricsAccumulator, image_grid
+    from pica_mi.metrics import MetricsAccumulator, evenly_spaced, image_grid
 
     views = method.data.views_of(split)
     if not views:
         raise ValueError(f"split {split} has no images")
-    if max_images and len(views) > max_images:
-        step = len(views) / max_images
-        views = [views[int(k * step)] for k in range(max_images)]
+    views = evenly_spaced(views, max_images)
     acc = MetricsAccumulator(lpips=lpips)
     rows, labels, masks = [], [], []
     pick = {int(k * len(views) / 4) for k in range(4)}

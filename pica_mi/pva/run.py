@@ -81,7 +81,7 @@ def evaluate(method: PVAMethod, split: str, n_views: int = 2, max_images: int | 
     ``grid_path`` is given."""
     from tqdm.auto import tqdm
 
-    from pica_mi.metrics import MetricsAccumulator, image_grid
+    from pica_mi.metrics import MetricsAccumulator, evenly_spaced, image_grid
     from pica_mi.metrics.image_metrics import mse_255
 
     if split not in PVA_SPLITS:
@@ -93,9 +93,7 @@ def evaluate(method: PVAMethod, split: str, n_views: int = 2, max_images: int | 
     samples = method.data.samples_of(split, n_views)
     if not samples:
         raise ValueError(f"split {split} has no images in this run")
-    if max_images and len(samples) > max_images:
-        step = len(samples) / max_images
-        samples = [samples[int(k * step)] for k in range(max_images)]
+    samples = evenly_spaced(samples, max_images)
     acc = MetricsAccumulator(lpips=lpips)
     rows, labels = [], []
     pick = {int(k * len(samples) / 4) for k in range(4)}
