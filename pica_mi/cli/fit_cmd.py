@@ -56,6 +56,9 @@ def add_parser(sub) -> None:
                      help="how the views' features are combined (default camera_summarized)")
     pva.add_argument("--feature-net", default=None, choices=["shallow", "unet", "hourglass"],
                      help="N_feat architecture (default shallow, the paper's finding)")
+    pva.add_argument("--image-skip", default=None, choices=["on", "off"],
+                     help="N_feat's output layer also reads the image at full resolution "
+                          "(default: on for small, off for paper)")
     pva.add_argument("--views", type=int, nargs="+", default=None,
                      help="conditioning view counts drawn per training sample (default 1 2 3 4; "
                           "concat uses the field's fixed count)")
@@ -198,7 +201,8 @@ def _pva_method(args, out):
             if out.exists() and any(out.iterdir()):
                 raise ValueError(f"{out}: run folder is not empty (use --resume or another "
                                  "--out)")
-            cfg = run_config(args.config, args.model, args.aggregation, args.feature_net)
+            cfg = run_config(args.config, args.model, args.aggregation, args.feature_net,
+                             None if args.image_skip is None else args.image_skip == "on")
             for name, value in (("batch_size", args.batch), ("lr", args.lr),
                                 ("iters", args.iters),
                                 ("n_heldout_identities", args.heldout_identities),

@@ -11,7 +11,9 @@ vectors (``mlp_backend="coopvec"``, differentiated by Dr.Jit's AD: the GPU path)
 
 ``small()`` fits 2 CPU cores: l = 4, d = 8, N_cf 15 -> 8 -> 8, a 32 -> 16 -> 16 -> 4 radiance
 network (1,068 weights in all) in plain Dr.Jit arithmetic with the hand-written fused
-backward (``mlp_backend="fused"``), 64 samples per ray, and densities scaled by 10 (``sigma =
+backward (``mlp_backend="fused"``), N_feat with the image skip (full-resolution features that
+keep each pixel's colour, see :mod:`pica_mi.pva.networks`), 64 samples per ray, and densities
+scaled by 10 (``sigma =
 10 softplus(raw)``: with Adam's bounded steps an unscaled density needs thousands of steps to
 make a head opaque, and the network meanwhile learns to see the background through it),
 starting low (raw bias -4, sigma 0.18): a volume that starts as fog is first cleared
@@ -201,7 +203,8 @@ class PVARunConfig:
     cnerf: GlobalCodeFieldConfig = _default(default_factory=GlobalCodeFieldConfig.small)
     volume: VolumeConfig = _default(default_factory=VolumeConfig.small)
     features: dict = _default(default_factory=lambda: {"kind": "shallow",
-                                                       "channels": [16, 32]})
+                                                       "channels": [16, 32],
+                                                       "image_skip": True})
     encoder_channels: tuple = (16, 32, 64)          # cNeRF's image encoder
     background_residual_scale: int = 4              # N_bg residual at 1/4 resolution
     batch_size: int = 4
@@ -253,7 +256,8 @@ class PVARunConfig:
 
 
 def run_config(name: str, model: str = "pva", aggregation: str | None = None,
-               feature_net: str | None = None) -> PVARunConfig:
+               feature_net: str | None = None, image_skip: bool | None = None
+               ) -> PVARunConfig:
     """``small`` (2 CPU cores) or ``paper`` (section 4.1 sizes), for ``model`` pva or cnerf."""
     if name == "small":
         cfg = PVARunConfig(name="small", model=model)
@@ -270,5 +274,7 @@ def run_config(name: str, model: str = "pva", aggregation: str | None = None,
         cfg.field.__post_init__()
     if feature_net is not None:
         cfg.features = {**cfg.features, "kind": feature_net}
+    if image_skip is not None:
+        cfg.features = {**cfg.features, "image_skip": bool(image_skip)}
     cfg.__post_init__()
     return cfg

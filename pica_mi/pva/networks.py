@@ -1,9 +1,13 @@
 """PVA's convolutional networks and per-camera models (PyTorch).
 
 - :class:`FeatureExtractor` N_feat (section 3.1): a conditioning image (n, 3, H, W) -> a
-  pixel-aligned feature map (n, d, H / 2, W / 2). ``kind="shallow"`` is the paper's choice (a
-  shallow encoder-decoder without skips); ``"unet"`` adds skip connections at every scale and
-  ``"hourglass"`` goes one scale deeper, so that finding can be re-checked.
+  pixel-aligned feature map (n, d, H / 2, W / 2), or (n, d, H, W) with ``image_skip``.
+  ``kind="shallow"`` is the paper's choice (a shallow encoder-decoder without skips);
+  ``"unet"`` adds skip connections at every scale and ``"hourglass"`` goes one scale deeper,
+  so that finding can be re-checked. ``image_skip`` lets the output layer read the image
+  itself at full resolution next to the upsampled decoder features: at the paper's
+  resolution a stride-2 stage keeps an eye's detail, at our 64-128 pixel corpora it averages
+  the eye away, and the field then cannot copy what the conditioning views show.
 - :class:`ImageEncoder`: cNeRF's identity encoder, images -> one global code (mean over views).
 - :class:`BackgroundModel` (section 3.5): I_bg = an inpainted initial estimate per camera
   (a buffer, from the capture's frames with the head masked out) + a learned per-camera
@@ -30,6 +34,7 @@ class FeatureExtractorConfig:
     kind: str = "shallow"
     channels: tuple = (16, 32)        # encoder widths, one stride-2 stage each after the stem
     out_channels: int = 8             # d
+    image_skip: bool = False          # output at full resolution from [decoder, image]
 
     def __post_init__(self):
         self.channels = tuple(self.channels)
@@ -49,7 +54,8 @@ def image_input(images: torch.Tensor) -> torch.Tensor:
 
 
 class FeatureExtractor(nn.Module):
-    """N_feat: (n, 3, H, W) linear RGB -> (n, d, ceil(H / 2), ceil(W / 2)) features."""
+    """N_feat: (n, 3, H, W) linear RGB -> (n, d, ceil(H / 2), ceil(W / 2)) features, or
+    (n, d, H, W) with ``cfg.image_skip``."""
 
     def __init__(self, cfg: FeatureExtractorConfig):
         super().__init__()
@@ -67,10 +73,11 @@ class FeatureExtractor(nn.Module):
             a, b = widths[k], widths[k - 1]
             self.up.append(_conv(a + (b if skip else 0), b))
         self.skip = skip
-        self.head = nn.Conv2d(widths[0], cfg.out_channels, 1)
+        self.head = nn.Conv2d(widths[0] + (3 if cfg.image_skip else 0), cfg.out_channels, 1)
 
     def forward(self, images: torch.Tensor) -> torch.Tensor:
-        h = self.stem(image_input(images))
+        x = image_input(images)
+        h = self.stem(x)
         feats = []
         for down in self.down:
             h = down(h)
@@ -79,6 +86,9 @@ class FeatureExtractor(nn.Module):
             target = feats[-2 - k]
             h = F.interpolate(h, size=target.shape[-2:], mode="bilinear", align_corners=False)
             h = up(torch.cat([h, target], 1) if self.skip else h)
+        if self.cfg.image_skip:
+            h = F.interpolate(h, size=x.shape[-2:], mode="bilinear", align_corners=False)
+            h = torch.cat([h, x], 1)
         return self.head(h)
 
 

@@ -18,16 +18,23 @@ COLUMNS = ("mse", "psnr", "ssim", "lpips")
 
 
 def training_summary(run_dir) -> dict:
-    """Steps and wall time of a run's training (from its ``metrics.jsonl``)."""
+    """Steps and wall time of a run's training (from its ``metrics.jsonl``). The time sums
+    the intervals between consecutive log records in which the step advanced, leaving out
+    pauses between a stop and its ``--resume`` (an interval over 10 times the median)."""
     path = Path(run_dir) / "metrics.jsonl"
     if not path.exists():
         return {}
     recs = [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
     if not recs:
         return {}
-    busy = [r.get("time") for r in recs if r.get("time") is not None]
-    return {"steps": int(recs[-1]["step"]),
-            "minutes": round((busy[-1] - busy[0]) / 60.0, 1) if len(busy) > 1 else None}
+    timed = [(r["step"], r["time"]) for r in recs if r.get("time") is not None]
+    steps = [(s1 - s0, t1 - t0) for (s0, t0), (s1, t1) in zip(timed, timed[1:]) if s1 > s0]
+    minutes = None
+    if steps:
+        per_step = sorted(dt / ds for ds, dt in steps)
+        limit = 10.0 * per_step[len(per_step) // 2]
+        minutes = round(sum(dt for ds, dt in steps if dt / ds <= limit) / 60.0, 1)
+    return {"steps": int(recs[-1]["step"]), "minutes": minutes}
 
 
 def describe(method) -> str:

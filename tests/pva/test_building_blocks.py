@@ -106,3 +106,27 @@ def test_configurations():
     assert GlobalCodeFieldConfig.paper().code_size == 64
     with pytest.raises(ValueError, match="aggregation"):
         PVAFieldConfig(aggregation="max")
+
+
+@pytest.mark.parametrize("kind", ["shallow", "unet", "hourglass"])
+@pytest.mark.parametrize("image_skip", [False, True])
+def test_feature_extractor_resolution_and_image_skip(kind, image_skip):
+    """N_feat gives half-resolution maps, or full-resolution ones with the image skip, where
+    a pixel's own feature moves most when that pixel changes; either way the features are
+    local (pixel-aligned): a far corner does not see the change."""
+    from pica_mi.pva.networks import FeatureExtractor, FeatureExtractorConfig
+
+    torch.manual_seed(0)
+    net = FeatureExtractor(FeatureExtractorConfig(kind=kind, channels=(4, 8), out_channels=5,
+                                                  image_skip=image_skip))
+    images = torch.rand(2, 3, 40, 56)
+    with torch.no_grad():
+        out = net(images)
+        bumped = images.clone()
+        bumped[0, :, 5, 6] = 1.0 - bumped[0, :, 5, 6]
+        delta = (net(bumped) - out).abs().sum(1)[0]
+    assert out.shape == ((2, 5, 40, 56) if image_skip else (2, 5, 20, 28))
+    assert float(delta.max()) > 0
+    assert float(delta[-4:, -4:].max()) == 0.0
+    if image_skip:
+        assert float(delta[5, 6]) == float(delta.max())

@@ -18,7 +18,8 @@ def tiny_run_config(model="pva", aggregation="camera_summarized"):
     return PVARunConfig(name="tiny", model=model, field=field,
                         cnerf=GlobalCodeFieldConfig(code_size=4, n_frequencies=2, hidden=(8,)),
                         volume=VolumeConfig(n_samples=8), features={"kind": "shallow",
-                                                                    "channels": [4, 8]},
+                                                                    "channels": [4, 8],
+                                                                    "image_skip": True},
                         encoder_channels=(4, 8), batch_size=2, ray_grid=4, train_views=(1, 2),
                         conditioning_pool=3, iters=4, n_heldout_identities=1,
                         n_heldout_cameras=2)
@@ -158,12 +159,17 @@ def test_fit_eval_render_report_from_the_command_line(tiny_corpus, tiny_runs, tm
     assert main(["fit", "pva", "--corpus", str(tiny_corpus), "--out", str(run), "--iters", "3",
                  "--samples", "8", "--ray-grid", "4", "--batch", "2", "--views", "1", "2",
                  "--conditioning-pool", "3", "--heldout-cameras", "2",
-                 "--heldout-identities", "1", "--checkpoint-every", "2", "--quiet"]) == 0
+                 "--heldout-identities", "1", "--checkpoint-every", "2", "--image-skip", "off",
+                 "--quiet"]) == 0
     lines = (run / "metrics.jsonl").read_text().splitlines()
     assert json.loads(lines[-1])["step"] == 3
     assert sorted(p.name for p in (run / "checkpoints").glob("*.pt"))[-1] == "step_00000003.pt"
     info = json.loads((run / "pva.json").read_text())
     assert info["method"] == "pva" and info["config"]["ray_grid"] == 4
+    assert info["config"]["features"]["image_skip"] is False
+    from pica_mi.pva.config import run_config
+    assert run_config("small").features["image_skip"] is True
+    assert "image_skip" not in run_config("paper").features
 
     out = tmp_path / "metrics.json"
     assert main(["eval", str(tiny_runs["pva"]), "--split", "unseen-identities", "--views", "2",
@@ -228,3 +234,17 @@ def test_bad_input_gives_one_error_line(tiny_runs, tmp_path, capsys, argv, messa
     assert main(argv) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and err[0].startswith("pica-mi: error:") and message in err[0], err
+
+
+def test_training_time_leaves_out_the_pause_before_a_resume(tmp_path):
+    from pica_mi.pva.report import training_summary
+
+    recs = [{"step": s, "time": 1000.0 + 6.0 * s} for s in range(0, 101, 25)]
+    # stopped at step 100, resumed an hour later (first record at 125), and a repeated record
+    recs += [{"step": s, "time": 1600.0 + 3600.0 + 6.0 * (s - 100)} for s in range(125, 201, 25)]
+    recs.insert(5, {"step": 100, "time": 1610.0})
+    (tmp_path / "metrics.jsonl").write_text("".join(json.dumps(r) + "\n" for r in recs))
+    summary = training_summary(tmp_path)
+    assert summary["steps"] == 200
+    assert summary["minutes"] == pytest.approx((600 + 450) / 60.0, abs=0.1)
+    assert training_summary(tmp_path / "missing") == {}
