@@ -13,9 +13,8 @@ vectors (``mlp_backend="coopvec"``, differentiated by Dr.Jit's AD: the GPU path)
 network (1,068 weights in all) in plain Dr.Jit arithmetic with the hand-written fused
 backward (``mlp_backend="fused"``), N_feat with the image skip (full-resolution features that
 keep each pixel's colour, see :mod:`pica_mi.pva.networks`), 64 samples per ray, and densities
-scaled by 10 (``sigma =
-10 softplus(raw)``: with Adam's bounded steps an unscaled density needs thousands of steps to
-make a head opaque, and the network meanwhile learns to see the background through it),
+scaled by 10 (``sigma = 10 softplus(raw)``: with Adam's bounded steps an unscaled density needs
+thousands of steps to make a head opaque, and the network meanwhile learns to see the background through it),
 starting low (raw bias -4, sigma 0.18): a volume that starts as fog is first cleared
 everywhere, and once every ray is transparent no colour gradient is left to bring the head
 back.
