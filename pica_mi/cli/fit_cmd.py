@@ -59,6 +59,12 @@ def add_parser(sub) -> None:
     pva.add_argument("--image-skip", default=None, choices=["on", "off"],
                      help="N_feat's output layer also reads the image at full resolution "
                           "(default: on for small, off for paper)")
+    pva.add_argument("--hidden", type=int, nargs="+", default=None, metavar="WIDTH",
+                     help="hidden layer widths of the radiance network N (and of cNeRF's); "
+                          "default 16 16 for small")
+    pva.add_argument("--cf-residual", default=None, choices=["on", "off"],
+                     help="N_cf adds its camera-dependent correction to each view's feature "
+                          "and starts at zero (default: on for small, off for paper)")
     pva.add_argument("--views", type=int, nargs="+", default=None,
                      help="conditioning view counts drawn per training sample (default 1 2 3 4; "
                           "concat uses the field's fixed count)")
@@ -213,6 +219,15 @@ def _pva_method(args, out):
                     setattr(cfg, name, value)
             if args.views:
                 cfg.train_views = tuple(args.views)
+            if args.hidden:
+                if min(args.hidden) < 1:
+                    raise ValueError(f"--hidden widths must be >= 1, got {args.hidden}")
+                cfg.field.hidden = cfg.cnerf.hidden = tuple(args.hidden)
+                if max(cfg.field.skips + cfg.cnerf.skips, default=0) >= len(args.hidden):
+                    cfg.field.skips = cfg.cnerf.skips = ()
+            if args.cf_residual is not None:
+                cfg.field.cf_residual = args.cf_residual == "on"
+                cfg.field.__post_init__()
             if args.samples:
                 cfg.volume.n_samples = args.samples
             cfg.__post_init__()

@@ -20,6 +20,9 @@ def add_parser(sub) -> None:
     pva.add_argument("--max-images", type=int, default=None)
     pva.add_argument("--lpips", default="alex", choices=["alex", "vgg", "none"])
     pva.add_argument("--corpus", default=None, help="corpus folder, if it moved")
+    pva.add_argument("--reuse", action="store_true",
+                     help="read back evaluations already made of the same checkpoints "
+                          "(kept in RUN/evaluations/) instead of making them again")
     pva.add_argument("--quiet", action="store_true")
     pva.set_defaults(run=run_pva)
 
@@ -44,6 +47,6 @@ def run_pva(args) -> int:
     pica_mi.set_variant(args.variant)
     data = pva_report(runs, args.out, tuple(args.views), args.table_views, args.max_images,
                       None if args.lpips == "none" else args.lpips, args.corpus,
-                      progress=not args.quiet)
+                      progress=not args.quiet, reuse=args.reuse)
     print((Path(args.out) / "report.md").read_text())
     return 0 if data["table"] else 1

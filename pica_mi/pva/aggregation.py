@@ -4,7 +4,10 @@
 - ``mean`` (PIFu): ``(1/n) sum_i f^(i)``;
 - ``camera_summarized`` (3.3.2, eqs. 9-10): ``(1/n) sum_i N_cf(f^(i), c_i)`` with ``c_i`` the
   camera's rotation quaternion and position (:func:`pica_mi.pva.cameras.camera_code`), for
-  any number of views.
+  any number of views. With ``residual`` N_cf has a skip connection,
+  ``f'^(i) = f^(i) + MLP(f^(i), c_i)`` (d' = d), and its output layer starts at zero: training
+  starts from mean pooling and N_cf learns only the camera-dependent correction, so a narrow
+  N_cf no longer has to carry every feature channel through its ReLUs.
 
 Dr.Jit (one point per lane, a forward and its hand-written adjoint for the fused path; the
 forward alone is differentiable by Dr.Jit's AD too) and PyTorch versions.
@@ -19,10 +22,12 @@ from pica_mi.pva.mlp import forward as mlp_forward
 
 
 def aggregate_drjit(mode: str, feats: list, cams: list, w, cf_spec: MLPSpec | None,
-                    cf_offset: int = 0, keep: bool = False, cf_net=None):
+                    cf_offset: int = 0, keep: bool = False, cf_net=None,
+                    residual: bool = False):
     """``feats`` n lists of C Floats (per view), ``cams`` n lists of 7 scalars. Returns
     (f_X as a list of Floats, saved per view for :func:`aggregate_backward`). ``cf_net``
-    optionally evaluates N_cf instead of plain arithmetic (cooperative vectors)."""
+    optionally evaluates N_cf instead of plain arithmetic (cooperative vectors); ``residual``
+    adds each view's feature to N_cf's output."""
     n = len(feats)
     if mode == "concat":
         return [v for f in feats for v in f], None
@@ -34,13 +39,16 @@ def aggregate_drjit(mode: str, feats: list, cams: list, w, cf_spec: MLPSpec | No
             o, s = cf_net(list(f) + list(cam)), None
         else:
             o, s = mlp_forward(w, list(f) + list(cam), cf_spec, cf_offset, keep)
+        if residual:
+            o = [a + b for a, b in zip(f, o)]
         outs.append(o)
         saved.append(s)
     return [sum(o[c] for o in outs) * (1.0 / n) for c in range(cf_spec.n_out)], saved
 
 
 def aggregate_backward(mode: str, grad_f: list, saved, w, acc: list, cf_spec: MLPSpec | None,
-                       cf_offset: int, n_views: int, channels: int) -> list:
+                       cf_offset: int, n_views: int, channels: int,
+                       residual: bool = False) -> list:
     """Adjoint of :func:`aggregate_drjit`: dL/df^(i) per view (n lists of C Floats); N_cf's
     weight gradients go to ``acc``."""
     if mode == "concat":
@@ -50,11 +58,15 @@ def aggregate_backward(mode: str, grad_f: list, saved, w, acc: list, cf_spec: ML
     if mode == "mean":
         return [list(g) for _ in range(n_views)]
     need = [True] * channels + [False] * (cf_spec.n_in - channels)
-    return [mlp_backward(w, s, g, acc, cf_spec, cf_offset, need)[:channels] for s in saved]
+    per_view = [mlp_backward(w, s, g, acc, cf_spec, cf_offset, need)[:channels] for s in saved]
+    if residual:
+        per_view = [[a + b for a, b in zip(v, g)] for v in per_view]
+    return per_view
 
 
 def aggregate_torch(mode: str, f: torch.Tensor, cams: torch.Tensor | None,
-                    cf_flat: torch.Tensor | None, cf_spec: MLPSpec | None) -> torch.Tensor:
+                    cf_flat: torch.Tensor | None, cf_spec: MLPSpec | None,
+                    residual: bool = False) -> torch.Tensor:
     """f (N, n, C) sampled features, cams (n, 7), ``cf_flat`` N_cf's flat weights ->
     (N, d')."""
     N, n, C = f.shape
@@ -63,4 +75,5 @@ def aggregate_torch(mode: str, f: torch.Tensor, cams: torch.Tensor | None,
     if mode == "mean":
         return f.mean(1)
     x = torch.cat([f, cams[None].expand(N, n, cams.shape[1])], 2).reshape(N * n, -1)
-    return torch_forward(cf_flat, cf_spec, x).reshape(N, n, -1).mean(1)
+    out = torch_forward(cf_flat, cf_spec, x).reshape(N, n, -1)
+    return (f + out if residual else out).mean(1)

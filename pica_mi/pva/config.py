@@ -9,8 +9,11 @@ fed again to the sixth layer, l = 10), d = 64 feature channels and N_cf = (d + 7
 64; cNeRF's code has 64 dimensions (section 4.2). Networks this wide run as cooperative
 vectors (``mlp_backend="coopvec"``, differentiated by Dr.Jit's AD: the GPU path).
 
-``small()`` fits 2 CPU cores: l = 4, d = 8, N_cf 15 -> 8 -> 8, a 32 -> 16 -> 16 -> 4 radiance
-network (1,068 weights in all) in plain Dr.Jit arithmetic with the hand-written fused
+``small()`` fits 2 CPU cores: l = 4, d = 8, N_cf 15 -> 8 -> 8 with a skip connection
+(``cf_residual``: f'^(i) = f^(i) + N_cf(f^(i), c_i), the correction starting at zero, so that
+8 ReLUs need not carry every feature channel), a 32 -> 16 -> 16 -> 4 radiance
+network (1,068 weights in all; ``fit pva --hidden 32 32`` gives the 2,444-weight network of
+the measured comparison) in plain Dr.Jit arithmetic with the hand-written fused
 backward (``mlp_backend="fused"``), N_feat with the image skip (full-resolution features that
 keep each pixel's colour, see :mod:`pica_mi.pva.networks`), 64 samples per ray, and densities
 scaled by 10 (``sigma = 10 softplus(raw)``: with Adam's bounded steps an unscaled density needs
@@ -44,6 +47,7 @@ class PVAFieldConfig:
     aggregation: str = "camera_summarized"
     cf_hidden: tuple = (8,)            # N_cf hidden widths
     cf_out: int = 8                    # d': camera-summarized feature size
+    cf_residual: bool = False          # f'^(i) = f^(i) + N_cf(f^(i), c_i), N_cf starting at 0
     n_frequencies: int = 4             # l of phi
     include_input: bool = False        # phi also carries X (NeRF's code); PVA's 6 l does not
     view_dependent: bool = False       # eq. 2 has no view direction; True adds phi_dir(d)
@@ -67,6 +71,9 @@ class PVAFieldConfig:
             raise ValueError(f"density_activation must be one of {DENSITY_ACTIVATIONS}")
         if self.n_views < 1 or self.feature_channels < 1:
             raise ValueError("n_views and feature_channels must be >= 1")
+        if self.cf_residual and self.cf_out != self.feature_channels:
+            raise ValueError(f"a residual N_cf keeps the feature size: cf_out ({self.cf_out}) "
+                             f"must equal feature_channels ({self.feature_channels})")
 
     @classmethod
     def paper(cls) -> PVAFieldConfig:
@@ -76,7 +83,7 @@ class PVAFieldConfig:
 
     @classmethod
     def small(cls) -> PVAFieldConfig:
-        return cls(density_scale=10.0, density_init=-4.0)
+        return cls(density_scale=10.0, density_init=-4.0, cf_residual=True)
 
     @property
     def feature_size(self) -> int:

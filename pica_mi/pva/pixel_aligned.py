@@ -45,6 +45,9 @@ class PixelAlignedParams(nn.Module):
         self.radiance = MLPParams(cfg.radiance_spec(), out_bias=[0.0, 0.0, 0.0, cfg.density_init])
         cf = cfg.cf_spec()
         self.cf = MLPParams(cf) if cf is not None else None
+        if self.cf is not None and cfg.cf_residual:
+            with torch.no_grad():
+                self.cf.layers[-1].weight.zero_()   # starts as mean pooling
 
     def flat_weights(self) -> torch.Tensor:
         parts = [self.radiance.flat_weights()]
@@ -253,7 +256,8 @@ class PixelAlignedField(Field):
         taps = self._taps(x)
         feats = [t.sample(features) for t in taps]
         f_x, agg_saved = aggregate_drjit(cfg.aggregation, feats, self._cam_lists(), w,
-                                         self.cf_spec, self.cf_offset, keep, cf_net)
+                                         self.cf_spec, self.cf_offset, keep, cf_net,
+                                         cfg.cf_residual)
         inp = self._inputs(x, d, f_x)
         if net is not None:
             raw, mlp_saved = net(inp), None
@@ -329,7 +333,8 @@ class _PixelAlignedAdjoint(FieldAdjoint):
         g_in = backward(f._scalars, mlp_saved, delta, acc, f.spec, 0, self.need)
         g_f = g_in[self.n_pos:self.n_pos + self.n_feat]
         per_view = aggregate_backward(cfg.aggregation, g_f, agg_saved, f._scalars, acc,
-                                      f.cf_spec, f.cf_offset, f.n_views, cfg.feature_channels)
+                                      f.cf_spec, f.cf_offset, f.n_views, cfg.feature_channels,
+                                      cfg.cf_residual)
         for t, g in zip(taps, per_view):
             t.scatter_grad(self.grad_features, g, active)
         return acc

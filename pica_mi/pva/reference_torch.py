@@ -55,7 +55,7 @@ def pixel_aligned_field_torch(params, x: torch.Tensor, d: torch.Tensor, features
     spec, cf_spec = cfg.radiance_spec(), cfg.cf_spec()
     f = sample_features_torch(features, projections, x)
     cf_flat = flat[spec.n_weights:] if cf_spec is not None else None
-    f_x = aggregate_torch(cfg.aggregation, f, camera_codes, cf_flat, cf_spec)
+    f_x = aggregate_torch(cfg.aggregation, f, camera_codes, cf_flat, cf_spec, cfg.cf_residual)
     parts = [encode_torch(x, cfg.n_frequencies, cfg.include_input), f_x]
     if cfg.view_dependent:
         parts.append(encode_torch(d, cfg.n_dir_frequencies))

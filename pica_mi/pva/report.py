@@ -2,11 +2,15 @@
 
 :func:`pva_report` evaluates each run on the ``unseen-identities`` split, with the same
 conditioning cameras for every run, and writes ``report.md`` / ``report.json``, an image
-grid per run and ``views.png`` (MSE against the number of conditioning views).
+grid per run and ``views.png`` (MSE against the number of conditioning views). With
+``reuse`` an evaluation already made of the same checkpoint (same views, image count and
+LPIPS network) is read back from ``RUN/evaluations/`` instead of being made again: adding a
+run to a report costs only that run's evaluation.
 """
 from __future__ import annotations
 
 import json
+import shutil
 import time
 from pathlib import Path
 
@@ -43,14 +47,55 @@ def describe(method) -> str:
         return "cNeRF (global identity code)"
     agg = {"camera_summarized": "camera-summarized", "mean": "mean pooling",
            "concat": "concatenation"}[cfg.field.aggregation]
+    if cfg.field.aggregation == "camera_summarized" and cfg.field.cf_residual:
+        agg += " (residual N_cf)"
     return f"PVA, {agg}"
+
+
+def network(method) -> str:
+    """The radiance network's layer widths, e.g. ``32-32-32-4`` (inputs first)."""
+    cfg = method.cfg
+    spec = cfg.cnerf.radiance_spec() if cfg.model == "cnerf" else cfg.field.radiance_spec()
+    return "-".join(str(v) for v in (spec.n_in, *spec.hidden, spec.n_out))
+
+
+def _evaluation(method, run_dir, n_views: int, max_images, lpips, grid, progress: bool,
+                reuse: bool) -> dict:
+    """The unseen-identities summary of ``method`` at ``n_views`` (its grid written to
+    ``grid``), kept in ``RUN/evaluations/`` per checkpoint step for later reports."""
+    from pica_mi.pva.run import evaluate
+
+    step = getattr(method, "checkpoint_step", None)
+    folder = Path(run_dir) / "evaluations"
+    key = (f"unseen-identities_{n_views}views_{max_images or 'all'}images_"
+           f"{lpips or 'nolpips'}_step{step}")
+    cached, cached_grid = folder / f"{key}.json", folder / f"{key}_grid.png"
+    if reuse and step is not None and cached.exists() and (grid is None or cached_grid.exists()):
+        summary = json.loads(cached.read_text())
+        if grid is not None:
+            shutil.copyfile(cached_grid, grid)
+        summary["reused"] = True
+        return summary
+    t0 = time.time()
+    summary, _ = evaluate(method, "unseen-identities", n_views, max_images, grid_path=grid,
+                          progress=progress, lpips=lpips)
+    summary["seconds"] = round(time.time() - t0, 1)
+    if step is not None:
+        try:
+            folder.mkdir(exist_ok=True)
+            atomic_write_text(cached, json.dumps(summary, indent=1, default=float))
+            if grid is not None:
+                shutil.copyfile(grid, cached_grid)
+        except OSError:
+            pass  # a read-only run folder: the report itself is complete without the cache
+    return summary
 
 
 def pva_report(runs: dict, out, views=(1, 2, 3, 4), table_views: int = 2,
                max_images: int | None = None, lpips: str | None = "alex",
-               corpus_dir=None, progress: bool = True) -> dict:
+               corpus_dir=None, progress: bool = True, reuse: bool = False) -> dict:
     """``runs``: label -> run folder. Returns (and writes) the report's data."""
-    from pica_mi.pva.run import evaluate, open_run
+    from pica_mi.pva.run import open_run
 
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
@@ -65,17 +110,15 @@ def pva_report(runs: dict, out, views=(1, 2, 3, 4), table_views: int = 2,
         W, H = method.data.size
         meta[label] = {"run": str(run_dir), "method": describe(method), "model": cfg.model,
                        "aggregation": cfg.field.aggregation if cfg.model == "pva" else None,
-                       "config": cfg.name, "resolution": f"{W}x{H}",
+                       "config": cfg.name, "network": network(method),
+                       "resolution": f"{W}x{H}",
                        "samples_per_ray": cfg.volume.n_samples,
                        "checkpoint_step": getattr(method, "checkpoint_step", None),
                        **training_summary(run_dir)}
         ablation[label] = {}
         for n in counts:
-            t0 = time.time()
             grid = out / f"{label}_{n}views_grid.png" if n == table_views else None
-            summary, _ = evaluate(method, "unseen-identities", n, max_images, grid_path=grid,
-                                  progress=progress, lpips=lpips)
-            summary["seconds"] = round(time.time() - t0, 1)
+            summary = _evaluation(method, run_dir, n, max_images, lpips, grid, progress, reuse)
             ablation[label][n] = summary
             if n == table_views or fixed:
                 table[label] = summary
@@ -108,14 +151,15 @@ def _markdown(data: dict) -> str:
                  "per ray; MSE on 0-255 images (whole image; 'face': over the head mask), PSNR "
                  "in dB, SSIM, LPIPS.")
     lines += ["", "| method | MSE | PSNR | SSIM | LPIPS | MSE / cNeRF | MSE face | face / cNeRF "
-              "| images | training |", "|---|---|---|---|---|---|---|---|---|---|"]
+              "| images | network N | training |", "|---|---|---|---|---|---|---|---|---|---|---|"]
     for label, row in table.items():
         m = meta[label]
         train = f"{m.get('steps', '-')} steps, {m.get('minutes', '-')} min"
         lines.append(f"| {m['method']} (`{label}`) | {_fmt(row['mse'])} | {_fmt(row['psnr'])} | "
                      f"{_fmt(row['ssim'], 4)} | {_fmt(row.get('lpips'), 4)} | "
                      f"{_fmt(row.get('mse_vs_cnerf'), 3)} | {_fmt(row.get('mse_face'))} | "
-                     f"{_fmt(row.get('mse_face_vs_cnerf'), 3)} | {row['n_images']} | {train} |")
+                     f"{_fmt(row.get('mse_face_vs_cnerf'), 3)} | {row['n_images']} | "
+                     f"{m.get('network', '-')} | {train} |")
     lines += ["", "## Number of conditioning views", "",
               "| method | views | MSE | PSNR | SSIM | LPIPS |", "|---|---|---|---|---|---|"]
     for label, per in data["views"].items():

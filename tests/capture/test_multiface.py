@@ -216,7 +216,7 @@ def test_mesh_with_wrong_vertex_count_raises(multiface_capture, rng):
     root, _, written = multiface_capture
     faces, uvs, fuv = written["topology"]
     v = np.vstack([written[("mesh", "A", "000002")], [[1.0, 2.0, 3.0]]]).astype(np.float32)
-    path = write_obj(root / "tracked_mesh" / "A" / "000002.obj", v, faces, uvs, fuv)
+    write_obj(root / "tracked_mesh" / "A" / "000002.obj", v, faces, uvs, fuv)
     cap = Capture.open(root)
     assert cap.tracked_mesh("A", "000001").shape == (4, 3)
     with pytest.raises(CaptureError) as info:

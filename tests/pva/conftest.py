@@ -47,6 +47,8 @@ class PixelAlignedScene:
         self.params = PixelAlignedParams(cfg)
         with torch.no_grad():  # a visible, partly transparent head
             self.params.radiance.layers[-1].bias.copy_(torch.tensor([0.0, 0.2, -0.2, 0.5]))
+            if cfg.cf_residual:  # a residual N_cf starts at zero: give it something to say
+                self.params.cf.layers[-1].weight.normal_(0.0, 0.5)
         self.features = torch.randn(cfg.n_views, cfg.feature_channels, 10, 9, requires_grad=True)
         self.background = torch.rand(H, W, 3, requires_grad=True)
         self.gain = torch.tensor([1.1, 0.9, 1.0], requires_grad=True)

@@ -98,7 +98,8 @@ def test_configurations():
     from pica_mi.pva.config import GlobalCodeFieldConfig, PVAConfig, PVAFieldConfig
 
     small, paper = PVAFieldConfig.small(), PVAFieldConfig.paper()
-    assert small.n_weights == 1068 and small.mlp_backend == "fused"
+    assert small.n_weights == 1068 and small.mlp_backend == "fused" and small.cf_residual
+    assert not paper.cf_residual
     assert paper.aggregation == "camera_summarized" and paper.mlp_backend == "coopvec"
     assert paper.radiance_spec().n_in == 60 + 64 and paper.hidden == (256,) * 8
     assert paper.cf_spec().n_in == 64 + 7

@@ -14,7 +14,7 @@ def tiny_run_config(model="pva", aggregation="camera_summarized"):
     from pica_mi.pva.config import GlobalCodeFieldConfig, PVAFieldConfig, PVARunConfig, VolumeConfig
 
     field = PVAFieldConfig(feature_channels=4, aggregation=aggregation, cf_hidden=(4,), cf_out=4,
-                           n_frequencies=2, hidden=(8,))
+                           cf_residual=True, n_frequencies=2, hidden=(8,))
     return PVARunConfig(name="tiny", model=model, field=field,
                         cnerf=GlobalCodeFieldConfig(code_size=4, n_frequencies=2, hidden=(8,)),
                         volume=VolumeConfig(n_samples=8), features={"kind": "shallow",
@@ -160,13 +160,15 @@ def test_fit_eval_render_report_from_the_command_line(tiny_corpus, tiny_runs, tm
                  "--samples", "8", "--ray-grid", "4", "--batch", "2", "--views", "1", "2",
                  "--conditioning-pool", "3", "--heldout-cameras", "2",
                  "--heldout-identities", "1", "--checkpoint-every", "2", "--image-skip", "off",
-                 "--quiet"]) == 0
+                 "--hidden", "8", "--cf-residual", "off", "--quiet"]) == 0
     lines = (run / "metrics.jsonl").read_text().splitlines()
     assert json.loads(lines[-1])["step"] == 3
     assert sorted(p.name for p in (run / "checkpoints").glob("*.pt"))[-1] == "step_00000003.pt"
     info = json.loads((run / "pva.json").read_text())
     assert info["method"] == "pva" and info["config"]["ray_grid"] == 4
     assert info["config"]["features"]["image_skip"] is False
+    assert info["config"]["field"]["hidden"] == [8] == info["config"]["cnerf"]["hidden"]
+    assert info["config"]["field"]["cf_residual"] is False
     from pica_mi.pva.config import run_config
     assert run_config("small").features["image_skip"] is True
     assert "image_skip" not in run_config("paper").features
@@ -211,13 +213,16 @@ def test_fit_eval_render_report_from_the_command_line(tiny_corpus, tiny_runs, tm
     assert data["table"]["pva"]["mse_face"] > data["table"]["pva"]["mse"]
     assert set(data["views"]["pva"]) == {"1", "2"}
     text = (rep / "report.md").read_text()
-    assert "cNeRF" in text and "camera-summarized" in text
+    assert "cNeRF" in text and "camera-summarized (residual N_cf)" in text
+    assert data["runs"]["pva"]["network"] == "16-8-4"  # phi (l = 2): 12, 4 features; N 8 wide
     assert (rep / "views.png").exists() and (rep / "pva_2views_grid.png").exists()
 
 
 @pytest.mark.parametrize("argv, message", [
     (["fit", "pva", "--corpus", "{tmp}", "--out", "{tmp}/r"], "not a corpus"),
     (["fit", "pva", "--out", "{tmp}/r"], "--corpus is required"),
+    (["fit", "pva", "--corpus", "{tmp}", "--out", "{tmp}/r", "--hidden", "0"],
+     "--hidden widths must be >= 1"),
     (["eval", "{pva}", "--split", "bogus", "--out", "{tmp}/m.json"], "unknown split 'bogus'"),
     (["eval", "{pva}", "--split", "unseen-identities", "--views", "9", "--out", "{tmp}/m.json",
       "--lpips", "none"], "conditioning pool has 3 cameras"),
@@ -248,3 +253,29 @@ def test_training_time_leaves_out_the_pause_before_a_resume(tmp_path):
     assert summary["steps"] == 200
     assert summary["minutes"] == pytest.approx((600 + 450) / 60.0, abs=0.1)
     assert training_summary(tmp_path / "missing") == {}
+
+
+def test_report_reuses_evaluations_of_the_same_checkpoint(tiny_runs, tmp_path, monkeypatch):
+    from pica_mi.pva import report
+    from pica_mi.pva import run as pva_run
+
+    runs = {"pva": tiny_runs["pva"], "cnerf": tiny_runs["cnerf"]}
+    first = report.pva_report(runs, tmp_path / "a", views=(1, 2), lpips=None, progress=False)
+    assert (tiny_runs["pva"] / "evaluations").is_dir()
+
+    def evaluated_again(*args, **kw):
+        raise AssertionError("evaluated again")
+
+    monkeypatch.setattr(pva_run, "evaluate", evaluated_again)
+    second = report.pva_report(runs, tmp_path / "b", views=(1, 2), lpips=None, progress=False,
+                               reuse=True)
+    for label in runs:
+        assert second["table"][label]["mse"] == first["table"][label]["mse"]
+        assert second["table"][label]["reused"] is True
+    assert (tmp_path / "b" / "pva_2views_grid.png").exists()
+    # another image count is another evaluation; without reuse everything is made again
+    with pytest.raises(AssertionError, match="evaluated again"):
+        report.pva_report(runs, tmp_path / "c", views=(2,), max_images=1, lpips=None,
+                          progress=False, reuse=True)
+    with pytest.raises(AssertionError, match="evaluated again"):
+        report.pva_report(runs, tmp_path / "d", views=(1, 2), lpips=None, progress=False)

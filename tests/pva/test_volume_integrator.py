@@ -17,9 +17,11 @@ def _rel(a, b):
     return float((a - b).abs().max() / b.abs().max().clamp(min=1e-12))
 
 
-@pytest.mark.parametrize("aggregation", ["concat", "mean", "camera_summarized"])
-def test_forward_matches_torch_reference(aggregation):
-    s = PixelAlignedScene(tiny_field_config(aggregation))
+@pytest.mark.parametrize("aggregation,extra", [
+    ("concat", {}), ("mean", {}), ("camera_summarized", {}),
+    ("camera_summarized", {"cf_residual": True})])
+def test_forward_matches_torch_reference(aggregation, extra):
+    s = PixelAlignedScene(tiny_field_config(aggregation, **extra))
     with torch.no_grad():
         ours, ref = s.render(), s.reference()
     assert ours.shape == (H, W, 4)
@@ -30,6 +32,8 @@ def test_forward_matches_torch_reference(aggregation):
 @pytest.mark.parametrize("aggregation,fused,extra", [
     ("camera_summarized", True, {}), ("camera_summarized", False, {}),
     ("camera_summarized", True, {"density_scale": 6.0, "density_bias": -1.0}),
+    ("camera_summarized", True, {"cf_residual": True}),
+    ("camera_summarized", False, {"cf_residual": True}),
     ("concat", True, {"feature_channels": 3, "view_dependent": True, "include_input": True}),
     ("mean", False, {"density_activation": "relu"})])
 def test_gradients_match_torch_reference(aggregation, fused, extra, loss_weights):
@@ -44,6 +48,25 @@ def test_gradients_match_torch_reference(aggregation, fused, extra, loss_weights
         assert float(ref[key].abs().max()) > 0, key
         # a ReLU input within rounding of 0 may flip between implementations: 1e-3
         assert _rel(ours[key], ref[key]) < 1e-3, key
+
+
+def test_residual_camera_summary_starts_as_mean_pooling():
+    """A new residual N_cf outputs zero: the same image as mean pooling with the same N."""
+    from pica_mi.pva.pixel_aligned import PixelAlignedParams
+
+    mean = PixelAlignedScene(tiny_field_config("mean"))
+    cs = PixelAlignedScene(tiny_field_config("camera_summarized", cf_residual=True))
+    cs.params = PixelAlignedParams(cs.cfg)
+    cs.params.radiance.load_state_dict(mean.params.radiance.state_dict())
+    assert float(cs.params.cf.flat_weights()[:4 * 11].abs().sum()) > 0  # hidden layer: random
+    with torch.no_grad():
+        cs.features.copy_(mean.features)
+        cs.background.copy_(mean.background)
+        a, b = cs.render(), mean.render()
+    assert float(b[..., 3].max()) > 0.2
+    np.testing.assert_allclose(a.numpy(), b.numpy(), atol=1e-6)
+    with pytest.raises(ValueError, match="cf_out"):
+        tiny_field_config("camera_summarized", cf_residual=True, cf_out=3)
 
 
 def test_fused_and_generic_backward_agree(loss_weights):
@@ -69,10 +92,12 @@ def test_coopvec_backend_matches_torch_reference(loss_weights):
         assert _rel(ours[key], ref) < 1e-3, key
 
 
-def test_gradients_match_finite_differences(loss_weights):
+@pytest.mark.parametrize("residual", [False, True])
+def test_gradients_match_finite_differences(loss_weights, residual):
     """Central differences in float32 of a few of the largest-gradient entries of the field's
-    weights, the feature maps, the background and the gain."""
-    s = PixelAlignedScene(tiny_field_config("camera_summarized"), n_samples=10)
+    weights (N's and N_cf's first layers), the feature maps, the background and the gain."""
+    s = PixelAlignedScene(tiny_field_config("camera_summarized", cf_residual=residual),
+                          n_samples=10)
     (s.render() * loss_weights).sum().backward()
 
     def loss():  # summed in float64: float32 sums would drown the differences
@@ -80,9 +105,11 @@ def test_gradients_match_finite_differences(loss_weights):
             return float((s.render().double() * loss_weights.double()).sum())
 
     flat_params = list(s.params.parameters())
-    # the image is linear in the background and gain, smooth in the features
+    # the image is linear in the background and gain, smooth in the features; the networks
+    # have ReLU kinks, hence their small steps
     checks = [("features", s.features, 5e-2), ("background", s.background, 0.1),
-              ("gain", s.gain, 0.1)] + [("weights", p, 1e-2) for p in flat_params[:2]]
+              ("gain", s.gain, 0.1)] + [("weights", p, 2e-3) for p in flat_params[:2]] + \
+        [("N_cf weights", s.params.cf.layers[0].weight, 2e-3)]
     for name, t, eps in checks:
         g = t.grad.reshape(-1).clone()
         for i in torch.argsort(g.abs(), descending=True)[:2].tolist():
