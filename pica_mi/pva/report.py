@@ -71,11 +71,15 @@ def _evaluation(method, run_dir, n_views: int, max_images, lpips, grid, progress
            f"{lpips or 'nolpips'}_step{step}")
     cached, cached_grid = folder / f"{key}.json", folder / f"{key}_grid.png"
     if reuse and step is not None and cached.exists() and (grid is None or cached_grid.exists()):
-        summary = json.loads(cached.read_text())
-        if grid is not None:
-            shutil.copyfile(cached_grid, grid)
-        summary["reused"] = True
-        return summary
+        try:
+            summary = json.loads(cached.read_text())
+        except (OSError, ValueError):
+            summary = None  # unreadable: evaluated again below, and the file rewritten
+        if isinstance(summary, dict) and "mse" in summary:
+            if grid is not None:
+                shutil.copyfile(cached_grid, grid)
+            summary["reused"] = True
+            return summary
     t0 = time.time()
     summary, _ = evaluate(method, "unseen-identities", n_views, max_images, grid_path=grid,
                           progress=progress, lpips=lpips)

@@ -279,3 +279,9 @@ def test_report_reuses_evaluations_of_the_same_checkpoint(tiny_runs, tmp_path, m
                           progress=False, reuse=True)
     with pytest.raises(AssertionError, match="evaluated again"):
         report.pva_report(runs, tmp_path / "d", views=(1, 2), lpips=None, progress=False)
+    # a damaged cached evaluation is made again, not read
+    for f in (tiny_runs["pva"] / "evaluations").glob("*1views*.json"):
+        f.write_text("{not json")
+    with pytest.raises(AssertionError, match="evaluated again"):
+        report.pva_report({"pva": tiny_runs["pva"]}, tmp_path / "e", views=(1,),
+                          table_views=1, lpips=None, progress=False, reuse=True)
