@@ -21,6 +21,9 @@ def add_parser(sub) -> None:
                    help="number of people (pva preset: 8)")
     p.add_argument("--frames", type=int, default=None, dest="frames_per_segment",
                    help="frames per expression segment")
+    p.add_argument("--styles", choices=["on", "off"], default=None,
+                   help="per-person facial hair, fringes, make-up and skin marks "
+                        "(default: on for pva, off otherwise)")
     p.add_argument("--seed", type=int, default=None)
     p.add_argument("--overwrite", action="store_true", help="allow a non-empty output folder")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
@@ -39,7 +42,8 @@ def run(args) -> int:
         raise ValueError(f"{out}: output folder is not empty (use --overwrite)")
     cfg = preset(args.preset, head=args.head, n_cameras=args.n_cameras, width=args.size,
                  height=args.size, spp=args.spp, n_identities=args.n_identities,
-                 frames_per_segment=args.frames_per_segment, seed=args.seed)
+                 frames_per_segment=args.frames_per_segment, seed=args.seed,
+                 styles=None if args.styles is None else args.styles == "on")
     pica_mi.set_variant(args.variant)
     t0 = time.time()
     synthesize(cfg, out, progress=not args.quiet)

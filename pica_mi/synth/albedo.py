@@ -23,7 +23,9 @@ What is painted (every parameter drawn from the seed, see :func:`albedo_params`)
   ``eye_R`` landmarks; a dark lash line along the lids;
 * brows: hair-like strokes along an arc through ``brow_L`` / ``brow_R``, in the hair colour;
   the ``hair`` part (scalp) in the hair colour with strand noise flowing from the crown, and a soft
-  hairline; optional stubble on the upper lip, chin and jaw.
+  hairline; optional stubble on the upper lip, chin and jaw;
+* optionally (``styles``) facial hair, a fringe, make-up and a skin mark drawn per person
+  (:mod:`pica_mi.synth.styles`).
 
 Face frame: ``x`` from ``eye_R`` to ``eye_L``, ``y`` up (from ``chin`` towards ``forehead``,
 made orthogonal to ``x``), ``z = x cross y`` flipped if needed so that the nose is in front,
@@ -40,6 +42,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from pica_mi.head.uvmap import dilate, rasterize_uv
+from pica_mi.synth.styles import FaceFrame, StyleParams, paint_styles, style_params
 
 __all__ = ["AlbedoParams", "albedo_params", "albedo_from_texels", "make_albedo", "srgb_preview"]
 
@@ -127,10 +130,14 @@ class AlbedoParams:
     stubble: float  # 0 = none
     noise_offsets: np.ndarray = field(repr=False, default=None)  # (16, 3) random lattice shifts
     hash_seed: int = 0
+    style: StyleParams | None = None  # per-person styles (pica_mi.synth.styles), or none
 
 
-def albedo_params(seed: int) -> AlbedoParams:
-    """Draw the identity parameters of the procedural albedo from ``seed`` (deterministic)."""
+def albedo_params(seed: int, styles: bool = False) -> AlbedoParams:
+    """Draw the identity parameters of the procedural albedo from ``seed`` (deterministic).
+
+    ``styles`` adds the person's facial hair, fringe, make-up and skin mark
+    (:func:`pica_mi.synth.styles.style_params`); the other parameters do not change."""
     rng = np.random.default_rng(np.random.SeedSequence([int(seed) & 0xFFFFFFFF, 0xA1BED0]))
     tone = float(rng.uniform(0.0, 1.0))
     x = tone * (len(_SKIN_LIN) - 1)
@@ -189,6 +196,7 @@ def albedo_params(seed: int) -> AlbedoParams:
         stubble=float(rng.uniform(0.3, 1.0)) if rng.uniform() < 0.4 else 0.0,
         noise_offsets=rng.uniform(-1000.0, 1000.0, (16, 3)),
         hash_seed=int(rng.integers(1, 2**62)),
+        style=style_params(seed) if styles else None,
     )
 
 
@@ -400,6 +408,7 @@ def albedo_from_texels(
     seed: int,
     size: int | None = None,
     params: AlbedoParams | None = None,
+    styles: bool = False,
 ) -> np.ndarray:
     """Paint the procedural albedo from the 3D position of every texel.
 
@@ -417,6 +426,8 @@ def albedo_from_texels(
         seed: identity seed (see :func:`albedo_params`).
         size: ``S`` (optional; checked against ``positions``).
         params: override the parameters drawn from ``seed``.
+        styles: paint the person's styles too (see :mod:`pica_mi.synth.styles`); with
+            ``params``, its ``style`` is used instead.
 
     Returns:
         ``(S, S, 3) float32`` linear RGB albedo in ``[0, 0.95]``; texels outside ``valid`` are
@@ -432,7 +443,7 @@ def albedo_from_texels(
     missing = [k for k in _REQUIRED if k not in landmarks]
     if missing:
         raise KeyError(f"albedo_from_texels needs the landmarks {missing}")
-    prm = params if params is not None else albedo_params(seed)
+    prm = params if params is not None else albedo_params(seed, styles=styles)
     noise = _Noise(prm)
 
     out = np.zeros((S, S, 3), dtype=np.float64)
@@ -810,6 +821,12 @@ def albedo_from_texels(
         alpha = _smoothstep(0.0, 6.0, d_in + 3.0 * (edge_noise - 0.5) + 2.0 * (strand - 0.5))
         col[idx] = _mix(col[idx], hc, np.clip(0.15 + alpha, 0, 1))
 
+    if prm.style is not None:
+        frame = FaceFrame(P=P, L=L, landmarks=LM, iod=iod, footprint=fp, labels=labels,
+                          lips=lipm, mouth_dy=dy, mouth_s=s, mouth_half_width=float(mw),
+                          upper_lip=hu, lower_lip=hl)
+        col = paint_styles(col, prm.style, frame, noise, prm.hair, prm.skin)
+
     out[valid] = col
     out = np.clip(out, 0.0, MAX_ALBEDO)
     out = dilate(out, valid, iterations=None)
@@ -871,13 +888,15 @@ def _eye_colour(rho, phi, P, fp, prm: AlbedoParams, noise: _Noise, side: str):
 # --------------------------------------------------------------------------------------------
 # Head-model front end
 # --------------------------------------------------------------------------------------------
-def make_albedo(head, seed: int, size: int = 512) -> np.ndarray:
+def make_albedo(head, seed: int, size: int = 512, styles: bool = False) -> np.ndarray:
     """Procedural albedo of identity ``seed`` in ``head``'s UV layout.
 
     ``head`` is any object with ``vertices (V,3)`` (mm), ``faces (F,3)``, ``uvs (T,2)``,
     ``face_uvs (F,3)``, ``parts`` (name -> vertex indices) and ``landmarks`` (name -> vertex
     index), such as :class:`pica_mi.head.model.HeadModel`. Row 0 of the result is ``v = 1``
-    (the convention of Mitsuba's bitmap textures, see :mod:`pica_mi.head.uvmap`).
+    (the convention of Mitsuba's bitmap textures, see :mod:`pica_mi.head.uvmap`). ``styles``
+    adds facial hair, a fringe, make-up and a skin mark as drawn for ``seed``
+    (:mod:`pica_mi.synth.styles`).
 
     Returns:
         ``(size, size, 3) float32`` linear RGB albedo in ``[0, 0.95]``.
@@ -907,4 +926,4 @@ def make_albedo(head, seed: int, size: int = 512) -> np.ndarray:
         for k, name in enumerate(names):
             labels[name] = (lab[..., k] > 0.5) & valid
     landmarks = {k: verts[int(v)] for k, v in head.landmarks.items()}
-    return albedo_from_texels(positions, valid, labels, landmarks, seed, size)
+    return albedo_from_texels(positions, valid, labels, landmarks, seed, size, styles=styles)

@@ -161,6 +161,7 @@ def _write_json(path: Path, data: dict) -> None:
 def _synthesize_identity(cfg: SynthConfig, head, coarse, index: int, out: Path, progress: bool):
     from pica_mi.capture.multiface import MultifaceWriter
     from pica_mi.synth.albedo import make_albedo
+    from pica_mi.synth.styles import style_params
     from pica_mi.synth.rig import dome_rig
     from pica_mi.synth.stage import background_image, camera_colours
     from pica_mi.synth.unwrap import TextureUnwrapper
@@ -169,7 +170,7 @@ def _synthesize_identity(cfg: SynthConfig, head, coarse, index: int, out: Path, 
     seed = cfg.seed * 1000 + index
     rng = np.random.default_rng([cfg.seed, index])
     id_w = identity_weights(head, index, cfg.seed)
-    albedo = make_albedo(head, seed=seed, size=cfg.albedo_size)
+    albedo = make_albedo(head, seed=seed, size=cfg.albedo_size, styles=cfg.styles)
     if cfg.monocular:
         cameras = dome_rig(1, cfg.width, cfg.height, radius=700.0, cap_deg=1.0,
                            fov_y_deg=26.0, seed=cfg.seed, first_id=0)
@@ -220,6 +221,7 @@ def _synthesize_identity(cfg: SynthConfig, head, coarse, index: int, out: Path, 
         "identity": {"index": index, "seed": seed,
                      "weights": {n: float(w) for n, w in zip(head.identity_names, id_w) if w}},
         "albedo_seed": seed,
+        "styles": style_params(seed).to_json() if cfg.styles else None,
         "frames": frames_meta,
         "cameras": {cam.id: colours[k].to_json() for k, cam in enumerate(cameras)},
         "tracked_mesh": {"vertices": int(len(coarse.vertices)), "faces": int(len(coarse.faces))},

@@ -38,6 +38,7 @@ class SynthConfig:
     head_motion_deg: float = 4.0
     head_motion_mm: float = 4.0
     monocular: bool = False
+    styles: bool = False  # per-person facial hair, fringes, make-up, skin marks
     seed: int = 0
 
     def to_json(self) -> dict:
@@ -46,12 +47,13 @@ class SynthConfig:
 
 def preset(name: str, **overrides) -> SynthConfig:
     """``pica`` (one person, 8 expression segments, 40 cameras), ``pva`` (several people, a
-    few expressions each), ``monocular`` (one moving camera, a talking-head sequence)."""
+    few expressions each, with per-person styles: :mod:`pica_mi.synth.styles`), ``monocular``
+    (one moving camera, a talking-head sequence)."""
     if name == "pica":
         cfg = SynthConfig(preset="pica")
     elif name == "pva":
         cfg = SynthConfig(preset="pva", n_identities=8, segments=dict(PVA_SEGMENTS),
-                          frames_per_segment=1)
+                          frames_per_segment=1, styles=True)
     elif name == "monocular":
         cfg = SynthConfig(preset="monocular", n_cameras=1, monocular=True,
                           segments={"S001_talking": {}}, frames_per_segment=48,

@@ -154,6 +154,9 @@ def test_corpus_and_monocular_presets(tmp_path, variant_name):
     a = Capture.open(corpus / "identity000")
     b = Capture.open(corpus / "identity001")
     assert a.manifest["identity"]["weights"] != b.manifest["identity"]["weights"]
+    # the pva preset gives people styles, recorded per person; the pica preset does not
+    assert a.manifest["config"]["styles"] is True
+    assert a.manifest["styles"]["beard"] in ("none", "moustache", "goatee", "circle", "full")
     cid = a.camera_ids[0]
     assert np.abs(a.image("E001_neutral", "000000", cid)
                   - b.image("E001_neutral", "000000", cid)).mean() > 0.01
@@ -161,6 +164,21 @@ def test_corpus_and_monocular_presets(tmp_path, variant_name):
     mono = synthesize(preset("monocular", frames_per_segment=5, **small), tmp_path / "mono",
                       progress=False)
     cap = Capture.open(mono)
+    assert cap.manifest["styles"] is None
     assert len(cap.cameras) == 1 and cap.num_frames == 5
     poses = np.stack([cap.head_pose(s, f) for s, f in cap.frames()])
     assert np.ptp(poses[:, 0, 2]) > 0.05  # the head turns relative to the camera
+
+
+@pytest.mark.parametrize("styles", ["on", "off"])
+def test_synth_cli_styles_switch(tmp_path, capsys, styles, variant_name):
+    from pica_mi.cli.main import main
+
+    out = tmp_path / "corpus"
+    rc = main(["synth", "--preset", "pva", "--out", str(out), "--identities", "1",
+               "--cameras", "1", "--size", "16", "--spp", "1", "--styles", styles, "--quiet"])
+    capsys.readouterr()
+    assert rc == 0
+    manifest = json.loads((out / "manifest.json").read_text())  # one person: a plain capture
+    assert manifest["config"]["styles"] is (styles == "on")
+    assert (manifest["styles"] is None) is (styles == "off")
