@@ -6,6 +6,10 @@ grid per run and ``views.png`` (MSE against the number of conditioning views). W
 ``reuse`` an evaluation already made of the same checkpoint (same views, image count and
 LPIPS network) is read back from ``RUN/evaluations/`` instead of being made again: adding a
 run to a report costs only that run's evaluation.
+
+Differences between methods come with their uncertainty: every pair of runs is compared image
+by image on the same images (:func:`paired_comparison`), with bootstrap 95% intervals of the
+mean MSE difference and of the MSE ratio, and the share of images on which each run wins.
 """
 from __future__ import annotations
 
@@ -59,10 +63,38 @@ def network(method) -> str:
     return "-".join(str(v) for v in (spec.n_in, *spec.hidden, spec.n_out))
 
 
+def paired_comparison(a: list[dict], b: list[dict], key: str = "mse", n_boot: int = 2000,
+                      seed: int = 0) -> dict | None:
+    """Run A against run B on the images both evaluated (matched by ``name``).
+
+    ``a``, ``b``: per-image records (``name`` and ``key``). Returns ``n``, ``mean_diff``
+    (mean of A - B), ``diff_ci95``, ``ratio`` (mean A / mean B), ``ratio_ci95`` (bootstrap
+    over images, the same resamples for both) and ``a_better`` (share of images with A's
+    value below B's); None when fewer than 2 images are shared."""
+    vb = {r["name"]: r.get(key) for r in b}
+    pairs = [(r[key], vb[r["name"]]) for r in a
+             if r.get(key) is not None and vb.get(r["name"]) is not None]
+    if len(pairs) < 2:
+        return None
+    x = np.array(pairs, dtype=np.float64)
+    d = x[:, 0] - x[:, 1]
+    rng = np.random.default_rng(seed)
+    idx = rng.integers(0, len(x), size=(n_boot, len(x)))
+    boot_d = d[idx].mean(1)
+    sa, sb = x[idx, 0].mean(1), x[idx, 1].mean(1)
+    boot_r = sa / np.maximum(sb, 1e-12)
+    return {"key": key, "n": int(len(x)), "mean_diff": float(d.mean()),
+            "diff_ci95": [float(v) for v in np.percentile(boot_d, [2.5, 97.5])],
+            "ratio": float(x[:, 0].mean() / max(x[:, 1].mean(), 1e-12)),
+            "ratio_ci95": [float(v) for v in np.percentile(boot_r, [2.5, 97.5])],
+            "a_better": float((d < 0).mean())}
+
+
 def _evaluation(method, run_dir, n_views: int, max_images, lpips, grid, progress: bool,
                 reuse: bool) -> dict:
     """The unseen-identities summary of ``method`` at ``n_views`` (its grid written to
-    ``grid``), kept in ``RUN/evaluations/`` per checkpoint step for later reports."""
+    ``grid``) with its per-image records under ``per_image``, kept in ``RUN/evaluations/``
+    per checkpoint step for later reports."""
     from pica_mi.pva.run import evaluate
 
     step = getattr(method, "checkpoint_step", None)
@@ -75,15 +107,16 @@ def _evaluation(method, run_dir, n_views: int, max_images, lpips, grid, progress
             summary = json.loads(cached.read_text())
         except (OSError, ValueError):
             summary = None  # unreadable: evaluated again below, and the file rewritten
-        if isinstance(summary, dict) and "mse" in summary:
+        if isinstance(summary, dict) and "mse" in summary and "per_image" in summary:
             if grid is not None:
                 shutil.copyfile(cached_grid, grid)
             summary["reused"] = True
             return summary
     t0 = time.time()
-    summary, _ = evaluate(method, "unseen-identities", n_views, max_images, grid_path=grid,
-                          progress=progress, lpips=lpips)
+    summary, per_image = evaluate(method, "unseen-identities", n_views, max_images,
+                                  grid_path=grid, progress=progress, lpips=lpips)
     summary["seconds"] = round(time.time() - t0, 1)
+    summary["per_image"] = per_image
     if step is not None:
         try:
             folder.mkdir(exist_ok=True)
@@ -103,7 +136,7 @@ def pva_report(runs: dict, out, views=(1, 2, 3, 4), table_views: int = 2,
 
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    table, ablation, meta = {}, {}, {}
+    table, ablation, meta, images = {}, {}, {}, {}
     for label, run_dir in runs.items():
         method = open_run(run_dir, corpus_dir=corpus_dir, progress=False)
         cfg = method.cfg
@@ -119,10 +152,11 @@ def pva_report(runs: dict, out, views=(1, 2, 3, 4), table_views: int = 2,
                        "samples_per_ray": cfg.volume.n_samples,
                        "checkpoint_step": getattr(method, "checkpoint_step", None),
                        **training_summary(run_dir)}
-        ablation[label] = {}
+        ablation[label], images[label] = {}, {}
         for n in counts:
             grid = out / f"{label}_{n}views_grid.png" if n == table_views else None
             summary = _evaluation(method, run_dir, n, max_images, lpips, grid, progress, reuse)
+            images[label][n] = summary.pop("per_image")
             ablation[label][n] = summary
             if n == table_views or fixed:
                 table[label] = summary
@@ -132,9 +166,19 @@ def pva_report(runs: dict, out, views=(1, 2, 3, 4), table_views: int = 2,
             row["mse_vs_cnerf"] = row["mse"] / table[ref]["mse"]
             if "mse_face" in row and "mse_face" in table[ref]:
                 row["mse_face_vs_cnerf"] = row["mse_face"] / table[ref]["mse_face"]
+    labels = list(runs)
+    paired = []
+    for i, la in enumerate(labels):
+        for lb in labels[i + 1:]:
+            for n in sorted(set(images[la]) & set(images[lb])):
+                for key in ("mse", "mse_face"):
+                    c = paired_comparison(images[la][n], images[lb][n], key)
+                    if c is not None:
+                        paired.append({"a": la, "b": lb, "views": n, **c})
     data = {"split": "unseen-identities", "table_views": table_views, "runs": meta,
             "table": table, "views": {lab: {str(k): v for k, v in a.items()}
-                                      for lab, a in ablation.items()}}
+                                      for lab, a in ablation.items()},
+            "paired": paired}
     atomic_write_text(out / "report.json", json.dumps(data, indent=1, default=float))
     atomic_write_text(out / "report.md", _markdown(data))
     _plot_views(ablation, meta, out / "views.png")
@@ -171,6 +215,20 @@ def _markdown(data: dict) -> str:
             lines.append(f"| {meta[label]['method']} | {n} | {_fmt(row['mse'])} | "
                          f"{_fmt(row['psnr'])} | {_fmt(row['ssim'], 4)} | "
                          f"{_fmt(row.get('lpips'), 4)} |")
+    paired = [p for p in data.get("paired", []) if p["key"] == "mse"]
+    if paired:
+        lines += ["", "## Paired comparison (same images)", "",
+                  "A against B on the images both rendered: the mean of A's MSE minus B's and "
+                  "the ratio of their mean MSEs, each with a bootstrap 95% interval over the "
+                  "images, and the share of images on which A's MSE is lower.", "",
+                  "| A | B | views | MSE A - B | 95% interval | MSE A / B | 95% interval "
+                  "| A lower on |", "|---|---|---|---|---|---|---|---|"]
+        for p in paired:
+            lo, hi = p["diff_ci95"]
+            rlo, rhi = p["ratio_ci95"]
+            lines.append(f"| `{p['a']}` | `{p['b']}` | {p['views']} | {p['mean_diff']:+.2f} | "
+                         f"[{lo:+.2f}, {hi:+.2f}] | {p['ratio']:.3f} | [{rlo:.3f}, {rhi:.3f}] | "
+                         f"{100 * p['a_better']:.0f}% of {p['n']} |")
     return "\n".join(lines) + "\n"
 
 

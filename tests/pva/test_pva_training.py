@@ -216,6 +216,16 @@ def test_fit_eval_render_report_from_the_command_line(tiny_corpus, tiny_runs, tm
     assert "cNeRF" in text and "camera-summarized (residual N_cf)" in text
     assert data["runs"]["pva"]["network"] == "16-8-4"  # phi (l = 2): 12, 4 features; N 8 wide
     assert (rep / "views.png").exists() and (rep / "pva_2views_grid.png").exists()
+    # image-by-image comparison of the two runs, at both view counts, on the same images
+    pairs = {(p["views"], p["key"]): p for p in data["paired"]}
+    assert set(pairs) == {(1, "mse"), (2, "mse"), (1, "mse_face"), (2, "mse_face")}
+    p2 = pairs[(2, "mse")]
+    assert (p2["a"], p2["b"]) == ("pva", "cnerf") and p2["n"] == data["table"]["pva"]["n_images"]
+    assert p2["mean_diff"] == pytest.approx(data["table"]["pva"]["mse"]
+                                            - data["table"]["cnerf"]["mse"], rel=1e-6, abs=1e-6)
+    assert p2["ratio"] == pytest.approx(data["table"]["pva"]["mse_vs_cnerf"], rel=1e-6)
+    assert p2["diff_ci95"][0] <= p2["mean_diff"] <= p2["diff_ci95"][1]
+    assert "Paired comparison" in text and "per_image" not in data["table"]["pva"]
 
 
 @pytest.mark.parametrize("argv, message", [
@@ -255,6 +265,25 @@ def test_training_time_leaves_out_the_pause_before_a_resume(tmp_path):
     assert training_summary(tmp_path / "missing") == {}
 
 
+def test_paired_comparison_matches_images_by_name():
+    from pica_mi.pva.report import paired_comparison
+
+    b = [{"name": f"img{k}", "mse": 10.0 + k} for k in range(20)]
+    a = [{"name": f"img{k}", "mse": 13.0 + k} for k in reversed(range(20))]
+    a.append({"name": "only_in_a", "mse": 1e6})
+    c = paired_comparison(a, b)
+    assert c["n"] == 20 and c["mean_diff"] == pytest.approx(3.0)
+    assert c["diff_ci95"] == pytest.approx([3.0, 3.0]) and c["a_better"] == 0.0
+    assert c["ratio"] == pytest.approx(sum(13.0 + k for k in range(20))
+                                       / sum(10.0 + k for k in range(20)))
+    assert c["ratio_ci95"][0] < c["ratio"] < c["ratio_ci95"][1]
+    # mixed signs: the interval straddles zero and the share of wins is counted
+    a2 = [{"name": r["name"], "mse": r["mse"] + (1.0 if k % 2 else -1.0)} for k, r in enumerate(b)]
+    c2 = paired_comparison(a2, b)
+    assert c2["a_better"] == 0.5 and c2["diff_ci95"][0] < 0.0 < c2["diff_ci95"][1]
+    assert paired_comparison(a[:1], b) is None
+
+
 def test_report_reuses_evaluations_of_the_same_checkpoint(tiny_runs, tmp_path, monkeypatch):
     from pica_mi.pva import report
     from pica_mi.pva import run as pva_run
@@ -279,6 +308,14 @@ def test_report_reuses_evaluations_of_the_same_checkpoint(tiny_runs, tmp_path, m
                           progress=False, reuse=True)
     with pytest.raises(AssertionError, match="evaluated again"):
         report.pva_report(runs, tmp_path / "d", views=(1, 2), lpips=None, progress=False)
+    # an evaluation cached without its per-image records (an older report) is made again
+    for f in (tiny_runs["pva"] / "evaluations").glob("*2views*.json"):
+        old = json.loads(f.read_text())
+        old.pop("per_image")
+        f.write_text(json.dumps(old))
+    with pytest.raises(AssertionError, match="evaluated again"):
+        report.pva_report({"pva": tiny_runs["pva"]}, tmp_path / "f", views=(2,),
+                          lpips=None, progress=False, reuse=True)
     # a damaged cached evaluation is made again, not read
     for f in (tiny_runs["pva"] / "evaluations").glob("*1views*.json"):
         f.write_text("{not json")
