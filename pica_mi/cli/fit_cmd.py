@@ -65,6 +65,10 @@ def add_parser(sub) -> None:
     pva.add_argument("--cf-residual", default=None, choices=["on", "off"],
                      help="N_cf adds its camera-dependent correction to each view's feature "
                           "and starts at zero (default: on for small, off for paper)")
+    pva.add_argument("--cf-depth", default=None, choices=["on", "off"],
+                     help="an extension: N_cf also reads the point's depth along each "
+                          "conditioning camera's axis, so it can tell which view sees the point "
+                          "and which sees what hides it (default: off; camera_summarized only)")
     pva.add_argument("--views", type=int, nargs="+", default=None,
                      help="conditioning view counts drawn per training sample (default 1 2 3 4; "
                           "concat uses the field's fixed count)")
@@ -227,7 +231,9 @@ def _pva_method(args, out):
                     cfg.field.skips = cfg.cnerf.skips = ()
             if args.cf_residual is not None:
                 cfg.field.cf_residual = args.cf_residual == "on"
-                cfg.field.__post_init__()
+            if args.cf_depth is not None:
+                cfg.field.cf_depth = args.cf_depth == "on"
+            cfg.field.__post_init__()
             if args.samples:
                 cfg.volume.n_samples = args.samples
             cfg.__post_init__()

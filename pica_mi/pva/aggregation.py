@@ -7,7 +7,10 @@
   any number of views. With ``residual`` N_cf has a skip connection,
   ``f'^(i) = f^(i) + MLP(f^(i), c_i)`` (d' = d), and its output layer starts at zero: training
   starts from mean pooling and N_cf learns only the camera-dependent correction, so a narrow
-  N_cf no longer has to carry every feature channel through its ReLUs.
+  N_cf no longer has to carry every feature channel through its ReLUs. With ``cf_depth``
+  (an extension, not in the paper) N_cf also reads z_i, X's depth along view i's axis relative
+  to the volume centre: the camera alone does not tell N_cf whether X lies in front of the
+  surface view i sees at X's projection or behind it, hidden from that view.
 
 Dr.Jit (one point per lane, a forward and its hand-written adjoint for the fused path; the
 forward alone is differentiable by Dr.Jit's AD too) and PyTorch versions.
@@ -24,7 +27,8 @@ from pica_mi.pva.mlp import forward as mlp_forward
 def aggregate_drjit(mode: str, feats: list, cams: list, w, cf_spec: MLPSpec | None,
                     cf_offset: int = 0, keep: bool = False, cf_net=None,
                     residual: bool = False):
-    """``feats`` n lists of C Floats (per view), ``cams`` n lists of 7 scalars. Returns
+    """``feats`` n lists of C Floats (per view), ``cams`` n lists of N_cf's other inputs (7
+    camera scalars, and the point's depth with ``cf_depth``). Returns
     (f_X as a list of Floats, saved per view for :func:`aggregate_backward`). ``cf_net``
     optionally evaluates N_cf instead of plain arithmetic (cooperative vectors); ``residual``
     adds each view's feature to N_cf's output."""
@@ -66,14 +70,17 @@ def aggregate_backward(mode: str, grad_f: list, saved, w, acc: list, cf_spec: ML
 
 def aggregate_torch(mode: str, f: torch.Tensor, cams: torch.Tensor | None,
                     cf_flat: torch.Tensor | None, cf_spec: MLPSpec | None,
-                    residual: bool = False) -> torch.Tensor:
-    """f (N, n, C) sampled features, cams (n, 7), ``cf_flat`` N_cf's flat weights ->
-    (N, d')."""
+                    residual: bool = False, depths: torch.Tensor | None = None) -> torch.Tensor:
+    """f (N, n, C) sampled features, cams (n, 7), ``cf_flat`` N_cf's flat weights, ``depths``
+    (N, n) the points' depths for ``cf_depth`` -> (N, d')."""
     N, n, C = f.shape
     if mode == "concat":
         return f.reshape(N, n * C)
     if mode == "mean":
         return f.mean(1)
-    x = torch.cat([f, cams[None].expand(N, n, cams.shape[1])], 2).reshape(N * n, -1)
+    parts = [f, cams[None].expand(N, n, cams.shape[1])]
+    if depths is not None:
+        parts.append(depths[..., None])
+    x = torch.cat(parts, 2).reshape(N * n, -1)
     out = torch_forward(cf_flat, cf_spec, x).reshape(N, n, -1)
     return (f + out if residual else out).mean(1)

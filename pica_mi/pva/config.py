@@ -48,6 +48,7 @@ class PVAFieldConfig:
     cf_hidden: tuple = (8,)            # N_cf hidden widths
     cf_out: int = 8                    # d': camera-summarized feature size
     cf_residual: bool = False          # f'^(i) = f^(i) + N_cf(f^(i), c_i), N_cf starting at 0
+    cf_depth: bool = False             # N_cf also reads X's depth along view i (an extension)
     n_frequencies: int = 4             # l of phi
     include_input: bool = False        # phi also carries X (NeRF's code); PVA's 6 l does not
     view_dependent: bool = False       # eq. 2 has no view direction; True adds phi_dir(d)
@@ -71,6 +72,9 @@ class PVAFieldConfig:
             raise ValueError(f"density_activation must be one of {DENSITY_ACTIVATIONS}")
         if self.n_views < 1 or self.feature_channels < 1:
             raise ValueError("n_views and feature_channels must be >= 1")
+        if self.cf_depth and self.aggregation != "camera_summarized":
+            raise ValueError("cf_depth feeds N_cf: it needs camera_summarized aggregation, "
+                             f"not {self.aggregation!r}")
         if self.cf_residual and self.cf_out != self.feature_channels:
             raise ValueError(f"a residual N_cf keeps the feature size: cf_out ({self.cf_out}) "
                              f"must equal feature_channels ({self.feature_channels})")
@@ -108,10 +112,11 @@ class PVAFieldConfig:
         return MLPSpec(n_in, self.hidden, 4, self.skips)
 
     def cf_spec(self) -> MLPSpec | None:
-        """N_cf: [f^(i), quaternion, position] -> f'^(i) (camera_summarized only)."""
+        """N_cf: [f^(i), quaternion, position(, depth)] -> f'^(i) (camera_summarized only)."""
         if self.aggregation != "camera_summarized":
             return None
-        return MLPSpec(self.feature_channels + CAMERA_CODE_SIZE, self.cf_hidden, self.cf_out)
+        n_in = self.feature_channels + CAMERA_CODE_SIZE + (1 if self.cf_depth else 0)
+        return MLPSpec(n_in, self.cf_hidden, self.cf_out)
 
     @property
     def n_weights(self) -> int:

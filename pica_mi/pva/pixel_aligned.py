@@ -226,23 +226,34 @@ class PixelAlignedField(Field):
             self._nets = (coopvec_network(self.weights, self.spec), cf_net)
 
     # ---------------------------------------------------------------- evaluation
-    def _taps(self, x) -> list:
+    def _taps(self, x) -> tuple[list, list]:
+        """The bilinear taps of X in every view, and X's depth along every view's axis
+        relative to the volume centre, in volume units (``cf_depth``; else Nones)."""
         import drjit as dr
 
-        out = []
+        taps, depths = [], []
         for v in range(self.n_views):
             P = self._proj[12 * v:12 * v + 12]
             X = dr.fma(P[0], x.x, dr.fma(P[1], x.y, dr.fma(P[2], x.z, P[3])))
             Y = dr.fma(P[4], x.x, dr.fma(P[5], x.y, dr.fma(P[6], x.z, P[7])))
             Z = dr.fma(P[8], x.x, dr.fma(P[9], x.y, dr.fma(P[10], x.z, P[11])))
             iz = dr.rcp(dr.maximum(Z, 1e-6))
-            out.append(BilinearTaps(X * iz, Y * iz, v, self.map_h, self.map_w,
-                                    self.cfg.feature_channels))
-        return out
+            taps.append(BilinearTaps(X * iz, Y * iz, v, self.map_h, self.map_w,
+                                     self.cfg.feature_channels))
+            # K's last row is (0, 0, 1): Z is the camera-frame depth, (P8, P9, P10) the
+            # viewing axis scaled by the volume's half extent
+            depths.append((Z - P[11]) * dr.rsqrt(P[8] * P[8] + P[9] * P[9] + P[10] * P[10])
+                          if self.cfg.cf_depth else None)
+        return taps, depths
 
-    def _cam_lists(self) -> list:
-        return [self._cams[7 * v:7 * v + 7] for v in range(self.n_views)] if self._cams else \
-            [None] * self.n_views
+    def _cam_lists(self, depths: list) -> list:
+        """N_cf's inputs beyond the feature, per view: the camera code (and X's depth)."""
+        if not self._cams:
+            return [None] * self.n_views
+        cams = [list(self._cams[7 * v:7 * v + 7]) for v in range(self.n_views)]
+        if self.cfg.cf_depth:
+            cams = [c + [z] for c, z in zip(cams, depths)]
+        return cams
 
     def _inputs(self, x, d, f_x) -> list:
         cfg = self.cfg
@@ -253,9 +264,9 @@ class PixelAlignedField(Field):
 
     def _evaluate(self, x, d, w, features, keep: bool, cf_net=None, net=None):
         cfg = self.cfg
-        taps = self._taps(x)
+        taps, depths = self._taps(x)
         feats = [t.sample(features) for t in taps]
-        f_x, agg_saved = aggregate_drjit(cfg.aggregation, feats, self._cam_lists(), w,
+        f_x, agg_saved = aggregate_drjit(cfg.aggregation, feats, self._cam_lists(depths), w,
                                          self.cf_spec, self.cf_offset, keep, cf_net,
                                          cfg.cf_residual)
         inp = self._inputs(x, d, f_x)

@@ -43,6 +43,13 @@ def sample_features_torch(features: torch.Tensor, projections: torch.Tensor,
     return torch.stack(out, 1)
 
 
+def view_depths_torch(projections: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
+    """projections (n, 3, 4), x (N, 3) -> (N, n): each point's depth along each view's axis
+    relative to the volume centre, in volume units (N_cf's input with ``cf_depth``)."""
+    axis = projections[:, 2, :3]
+    return (x @ axis.t()) / axis.norm(dim=1)
+
+
 def pixel_aligned_field_torch(params, x: torch.Tensor, d: torch.Tensor, features: torch.Tensor,
                               projections: torch.Tensor, camera_codes: torch.Tensor | None = None,
                               flat: torch.Tensor | None = None):
@@ -55,7 +62,9 @@ def pixel_aligned_field_torch(params, x: torch.Tensor, d: torch.Tensor, features
     spec, cf_spec = cfg.radiance_spec(), cfg.cf_spec()
     f = sample_features_torch(features, projections, x)
     cf_flat = flat[spec.n_weights:] if cf_spec is not None else None
-    f_x = aggregate_torch(cfg.aggregation, f, camera_codes, cf_flat, cf_spec, cfg.cf_residual)
+    depths = view_depths_torch(projections, x) if cfg.cf_depth else None
+    f_x = aggregate_torch(cfg.aggregation, f, camera_codes, cf_flat, cf_spec, cfg.cf_residual,
+                          depths)
     parts = [encode_torch(x, cfg.n_frequencies, cfg.include_input), f_x]
     if cfg.view_dependent:
         parts.append(encode_torch(d, cfg.n_dir_frequencies))

@@ -51,8 +51,12 @@ def describe(method) -> str:
         return "cNeRF (global identity code)"
     agg = {"camera_summarized": "camera-summarized", "mean": "mean pooling",
            "concat": "concatenation"}[cfg.field.aggregation]
-    if cfg.field.aggregation == "camera_summarized" and cfg.field.cf_residual:
-        agg += " (residual N_cf)"
+    if cfg.field.aggregation == "camera_summarized":
+        extras = [e for e, on in (("residual N_cf", cfg.field.cf_residual),
+                                  ("N_cf sees depth", getattr(cfg.field, "cf_depth", False)))
+                  if on]
+        if extras:
+            agg += f" ({', '.join(extras)})"
     return f"PVA, {agg}"
 
 

@@ -233,6 +233,8 @@ def test_fit_eval_render_report_from_the_command_line(tiny_corpus, tiny_runs, tm
     (["fit", "pva", "--out", "{tmp}/r"], "--corpus is required"),
     (["fit", "pva", "--corpus", "{tmp}", "--out", "{tmp}/r", "--hidden", "0"],
      "--hidden widths must be >= 1"),
+    (["fit", "pva", "--corpus", "{corpus}", "--out", "{tmp}/r", "--aggregation", "mean",
+      "--cf-depth", "on"], "cf_depth feeds N_cf"),
     (["eval", "{pva}", "--split", "bogus", "--out", "{tmp}/m.json"], "unknown split 'bogus'"),
     (["eval", "{pva}", "--split", "unseen-identities", "--views", "9", "--out", "{tmp}/m.json",
       "--lpips", "none"], "conditioning pool has 3 cameras"),
@@ -241,11 +243,12 @@ def test_fit_eval_render_report_from_the_command_line(tiny_corpus, tiny_runs, tm
     (["render", "pva", "{tmp}", "--out", "{tmp}/o"], "not a PVA run"),
     (["report", "pva", "{tmp}", "--out", "{tmp}/o"], "not a PVA run"),
 ])
-def test_bad_input_gives_one_error_line(tiny_runs, tmp_path, capsys, argv, message):
+def test_bad_input_gives_one_error_line(tiny_corpus, tiny_runs, tmp_path, capsys, argv,
+                                       message):
     from pica_mi.cli.main import main
 
     argv = [a.replace("{tmp}", str(tmp_path)).replace("{pva}", str(tiny_runs["pva"]))
-            for a in argv]
+            .replace("{corpus}", str(tiny_corpus)) for a in argv]
     assert main(argv) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and err[0].startswith("pica-mi: error:") and message in err[0], err

@@ -19,7 +19,8 @@ def _rel(a, b):
 
 @pytest.mark.parametrize("aggregation,extra", [
     ("concat", {}), ("mean", {}), ("camera_summarized", {}),
-    ("camera_summarized", {"cf_residual": True})])
+    ("camera_summarized", {"cf_residual": True}),
+    ("camera_summarized", {"cf_residual": True, "cf_depth": True})])
 def test_forward_matches_torch_reference(aggregation, extra):
     s = PixelAlignedScene(tiny_field_config(aggregation, **extra))
     with torch.no_grad():
@@ -34,6 +35,8 @@ def test_forward_matches_torch_reference(aggregation, extra):
     ("camera_summarized", True, {"density_scale": 6.0, "density_bias": -1.0}),
     ("camera_summarized", True, {"cf_residual": True}),
     ("camera_summarized", False, {"cf_residual": True}),
+    ("camera_summarized", True, {"cf_residual": True, "cf_depth": True}),
+    ("camera_summarized", False, {"cf_depth": True}),
     ("concat", True, {"feature_channels": 3, "view_dependent": True, "include_input": True}),
     ("mean", False, {"density_activation": "relu"})])
 def test_gradients_match_torch_reference(aggregation, fused, extra, loss_weights):
@@ -69,6 +72,36 @@ def test_residual_camera_summary_starts_as_mean_pooling():
         tiny_field_config("camera_summarized", cf_residual=True, cf_out=3)
 
 
+def test_depth_input_of_n_cf_is_the_depth_along_each_view():
+    """``cf_depth``: N_cf gets one more input, X's depth along each view's axis relative to the
+    volume centre; it changes the image, and only camera_summarized can have it."""
+    from pica_mi.pva.reference_torch import view_depths_torch
+    from pica_mi.pva.renderer import pixel_aligned_inputs
+
+    plain = tiny_field_config("camera_summarized", cf_residual=True)
+    deep = tiny_field_config("camera_summarized", cf_residual=True, cf_depth=True)
+    assert deep.cf_spec().n_in == plain.cf_spec().n_in + 1
+    assert deep.n_weights == plain.n_weights + deep.cf_hidden[0]
+    s = PixelAlignedScene(deep)
+    _, const = pixel_aligned_inputs(s.params, s.features, s.conds, s.pose, s.volume)
+    proj = torch.tensor(const["projections"]).reshape(2, 3, 4).double()
+    # the camera-frame depth minus the volume centre's, over the half extent
+    x = torch.tensor([[0.0, 0.0, 0.0], [0.3, -0.2, 0.5], [-0.7, 0.1, 0.2]], dtype=torch.float64)
+    z = view_depths_torch(proj, x)
+    cam_z = torch.cat([x, torch.ones(3, 1, dtype=torch.float64)], 1) @ proj[:, 2].t()
+    expected = (cam_z - proj[:, 2, 3]) / s.volume.half_extent_mm
+    np.testing.assert_allclose(z.numpy(), expected.numpy(), rtol=1e-5, atol=1e-7)
+    assert float(z[0].abs().max()) < 1e-9 and float(z[1:].abs().min()) > 0.05
+    # the depth weights matter: zeroing them changes the image
+    with torch.no_grad():
+        a = s.render()
+        s.params.cf.layers[0].weight[:, -1] = 0.0
+        b = s.render()
+    assert float((a - b).abs().max()) > 1e-4
+    with pytest.raises(ValueError, match="cf_depth"):
+        tiny_field_config("mean", cf_depth=True)
+
+
 def test_fused_and_generic_backward_agree(loss_weights):
     grads = []
     for fused in (True, False):
@@ -92,12 +125,12 @@ def test_coopvec_backend_matches_torch_reference(loss_weights):
         assert _rel(ours[key], ref) < 1e-3, key
 
 
-@pytest.mark.parametrize("residual", [False, True])
-def test_gradients_match_finite_differences(loss_weights, residual):
+@pytest.mark.parametrize("residual,depth", [(False, False), (True, False), (True, True)])
+def test_gradients_match_finite_differences(loss_weights, residual, depth):
     """Central differences in float32 of a few of the largest-gradient entries of the field's
     weights (N's and N_cf's first layers), the feature maps, the background and the gain."""
-    s = PixelAlignedScene(tiny_field_config("camera_summarized", cf_residual=residual),
-                          n_samples=10)
+    s = PixelAlignedScene(tiny_field_config("camera_summarized", cf_residual=residual,
+                                            cf_depth=depth), n_samples=10)
     (s.render() * loss_weights).sum().backward()
 
     def loss():  # summed in float64: float32 sums would drown the differences
