@@ -53,7 +53,7 @@ def describe(method) -> str:
            "concat": "concatenation"}[cfg.field.aggregation]
     if cfg.field.aggregation == "camera_summarized":
         extras = [e for e, on in (("residual N_cf", cfg.field.cf_residual),
-                                  ("N_cf sees depth", getattr(cfg.field, "cf_depth", False)))
+                                  ("N_cf sees depth", cfg.field.cf_depth))
                   if on]
         if extras:
             agg += f" ({', '.join(extras)})"

@@ -38,11 +38,14 @@ from __future__ import annotations
 
 import warnings
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from pica_mi.head.uvmap import dilate, rasterize_uv
-from pica_mi.synth.styles import FaceFrame, StyleParams, paint_styles, style_params
+
+if TYPE_CHECKING:
+    from pica_mi.synth.styles import StyleParams
 
 __all__ = ["AlbedoParams", "albedo_params", "albedo_from_texels", "make_albedo", "srgb_preview"]
 
@@ -138,6 +141,8 @@ def albedo_params(seed: int, styles: bool = False) -> AlbedoParams:
 
     ``styles`` adds the person's facial hair, fringe, make-up and skin mark
     (:func:`pica_mi.synth.styles.style_params`); the other parameters do not change."""
+    from pica_mi.synth.styles import style_params
+
     rng = np.random.default_rng(np.random.SeedSequence([int(seed) & 0xFFFFFFFF, 0xA1BED0]))
     tone = float(rng.uniform(0.0, 1.0))
     x = tone * (len(_SKIN_LIN) - 1)
@@ -822,6 +827,8 @@ def albedo_from_texels(
         col[idx] = _mix(col[idx], hc, np.clip(0.15 + alpha, 0, 1))
 
     if prm.style is not None:
+        from pica_mi.synth.styles import FaceFrame, paint_styles
+
         frame = FaceFrame(P=P, L=L, landmarks=LM, iod=iod, footprint=fp, labels=labels,
                           lips=lipm, mouth_dy=dy, mouth_s=s, mouth_half_width=float(mw),
                           upper_lip=hu, lower_lip=hl)

@@ -25,6 +25,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from pica_mi.synth.albedo import _mix, _smoothstep, _softplus
+
 __all__ = ["StyleParams", "style_params", "paint_styles", "BEARDS"]
 
 BEARDS = ("none", "moustache", "goatee", "circle", "full")
@@ -112,20 +114,6 @@ class FaceFrame:
     mouth_half_width: float
     upper_lip: np.ndarray  # (N,) upper-lip height above the mouth line at each texel's x
     lower_lip: np.ndarray  # (N,) lower-lip depth below the mouth line
-
-
-def _smoothstep(e0, e1, x):
-    t = np.clip((x - e0) / (e1 - e0), 0.0, 1.0)
-    return t * t * (3.0 - 2.0 * t)
-
-
-def _softplus(x, k):
-    return k * np.logaddexp(0.0, np.asarray(x) / k)
-
-
-def _mix(a, b, t):
-    t = np.asarray(t)[..., None]
-    return a + (b - a) * t
 
 
 def _not_parts(frame: FaceFrame, names) -> np.ndarray:
