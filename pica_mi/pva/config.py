@@ -21,6 +21,9 @@ thousands of steps to make a head opaque, and the network meanwhile learns to se
 starting low (raw bias -4, sigma 0.18): a volume that starts as fog is first cleared
 everywhere, and once every ray is transparent no colour gradient is left to bring the head
 back.
+
+``cf_depth`` (off in both; ``fit pva --cf-depth on``) is an extension beyond the paper: N_cf
+also reads the point's depth along each conditioning view's axis.
 """
 from __future__ import annotations
 
