@@ -24,6 +24,9 @@ def add_parser(sub) -> None:
     p.add_argument("--styles", choices=["on", "off"], default=None,
                    help="per-person facial hair, fringes, make-up and skin marks "
                         "(default: on for pva, off otherwise)")
+    p.add_argument("--hair-volume", choices=["on", "off"], default=None,
+                   help="per-person hair shells over the scalp: bobs, side volume, buns "
+                        "(default: on for pva, off otherwise)")
     p.add_argument("--seed", type=int, default=None)
     p.add_argument("--overwrite", action="store_true", help="allow a non-empty output folder")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
@@ -43,7 +46,8 @@ def run(args) -> int:
     cfg = preset(args.preset, head=args.head, n_cameras=args.n_cameras, width=args.size,
                  height=args.size, spp=args.spp, n_identities=args.n_identities,
                  frames_per_segment=args.frames_per_segment, seed=args.seed,
-                 styles=None if args.styles is None else args.styles == "on")
+                 styles=None if args.styles is None else args.styles == "on",
+                 hair_volume=None if args.hair_volume is None else args.hair_volume == "on")
     pica_mi.set_variant(args.variant)
     t0 = time.time()
     synthesize(cfg, out, progress=not args.quiet)

@@ -161,6 +161,7 @@ def _write_json(path: Path, data: dict) -> None:
 def _synthesize_identity(cfg: SynthConfig, head, coarse, index: int, out: Path, progress: bool):
     from pica_mi.capture.multiface import MultifaceWriter
     from pica_mi.synth.albedo import make_albedo
+    from pica_mi.synth.hair import displace_hair, hair_volume, hair_weights, scalp_center
     from pica_mi.synth.styles import style_params
     from pica_mi.synth.rig import dome_rig
     from pica_mi.synth.stage import background_image, camera_colours
@@ -180,6 +181,15 @@ def _synthesize_identity(cfg: SynthConfig, head, coarse, index: int, out: Path, 
     backgrounds = [background_image(cfg.width, cfg.height, cfg.seed * 100 + k)
                    for k in range(len(cameras))]
     schedule = frame_schedule(cfg, head.expression_names, rng)
+    hair = None
+    if cfg.hair_volume:
+        if "hair" not in head.parts:
+            raise ValueError(f"hair_volume needs a head with a 'hair' part; {cfg.head} has "
+                             f"{sorted(head.parts)}")
+        neutral = head.shape(identity=id_w, expression={})
+        volume = hair_volume(seed)
+        hair = (hair_weights(neutral, head.parts["hair"], volume.ramp_mm),
+                scalp_center(neutral, head.parts["hair"]), volume)
 
     writer = MultifaceWriter(out)
     writer.write_cameras(cameras)
@@ -194,6 +204,8 @@ def _synthesize_identity(cfg: SynthConfig, head, coarse, index: int, out: Path, 
                desc=f"synth {out.name}")
     for f_index, (segment, frame, weights, pose) in enumerate(schedule):
         dense = head.shape(identity=id_w, expression=weights)
+        if hair is not None:
+            dense = displace_hair(dense, *hair)
         stage.set_shape(dense @ pose[:, :3].T + pose[:, 3])
         images, masks = [], []
         for c, cam in enumerate(cameras):
@@ -222,6 +234,7 @@ def _synthesize_identity(cfg: SynthConfig, head, coarse, index: int, out: Path, 
                      "weights": {n: float(w) for n, w in zip(head.identity_names, id_w) if w}},
         "albedo_seed": seed,
         "styles": style_params(seed).to_json() if cfg.styles else None,
+        "hair_volume": hair[2].to_json() if hair is not None else None,
         "frames": frames_meta,
         "cameras": {cam.id: colours[k].to_json() for k, cam in enumerate(cameras)},
         "tracked_mesh": {"vertices": int(len(coarse.vertices)), "faces": int(len(coarse.faces))},

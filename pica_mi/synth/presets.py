@@ -39,6 +39,7 @@ class SynthConfig:
     head_motion_mm: float = 4.0
     monocular: bool = False
     styles: bool = False  # per-person facial hair, fringes, make-up, skin marks
+    hair_volume: bool = False  # per-person hair shells over the scalp (pica_mi.synth.hair)
     seed: int = 0
 
     def to_json(self) -> dict:
@@ -47,13 +48,14 @@ class SynthConfig:
 
 def preset(name: str, **overrides) -> SynthConfig:
     """``pica`` (one person, 8 expression segments, 40 cameras), ``pva`` (several people, a
-    few expressions each, with per-person styles: :mod:`pica_mi.synth.styles`), ``monocular``
+    few expressions each, with per-person styles and hair volumes: :mod:`pica_mi.synth.styles`,
+    :mod:`pica_mi.synth.hair`), ``monocular``
     (one moving camera, a talking-head sequence)."""
     if name == "pica":
         cfg = SynthConfig(preset="pica")
     elif name == "pva":
         cfg = SynthConfig(preset="pva", n_identities=8, segments=dict(PVA_SEGMENTS),
-                          frames_per_segment=1, styles=True)
+                          frames_per_segment=1, styles=True, hair_volume=True)
     elif name == "monocular":
         cfg = SynthConfig(preset="monocular", n_cameras=1, monocular=True,
                           segments={"S001_talking": {}}, frames_per_segment=48,

@@ -157,6 +157,8 @@ def test_corpus_and_monocular_presets(tmp_path, variant_name):
     # the pva preset gives people styles, recorded per person; the pica preset does not
     assert a.manifest["config"]["styles"] is True
     assert a.manifest["styles"]["beard"] in ("none", "moustache", "goatee", "circle", "full")
+    assert a.manifest["config"]["hair_volume"] is True
+    assert 1 <= len(a.manifest["hair_volume"]["lobes"]) <= 3
     cid = a.camera_ids[0]
     assert np.abs(a.image("E001_neutral", "000000", cid)
                   - b.image("E001_neutral", "000000", cid)).mean() > 0.01
@@ -164,7 +166,7 @@ def test_corpus_and_monocular_presets(tmp_path, variant_name):
     mono = synthesize(preset("monocular", frames_per_segment=5, **small), tmp_path / "mono",
                       progress=False)
     cap = Capture.open(mono)
-    assert cap.manifest["styles"] is None
+    assert cap.manifest["styles"] is None and cap.manifest["hair_volume"] is None
     assert len(cap.cameras) == 1 and cap.num_frames == 5
     poses = np.stack([cap.head_pose(s, f) for s, f in cap.frames()])
     assert np.ptp(poses[:, 0, 2]) > 0.05  # the head turns relative to the camera
@@ -182,3 +184,26 @@ def test_synth_cli_styles_switch(tmp_path, capsys, styles, variant_name):
     manifest = json.loads((out / "manifest.json").read_text())  # one person: a plain capture
     assert manifest["config"]["styles"] is (styles == "on")
     assert (manifest["styles"] is None) is (styles == "off")
+
+
+def test_synth_cli_hair_volume_switch(tmp_path, capsys, variant_name):
+    from pica_mi.capture import Capture
+    from pica_mi.cli.main import main
+
+    masks = {}
+    for h in ("on", "off"):
+        out = tmp_path / f"corpus_{h}"
+        rc = main(["synth", "--preset", "pva", "--out", str(out), "--identities", "1",
+                   "--cameras", "2", "--size", "32", "--spp", "1", "--hair-volume", h,
+                   "--quiet"])
+        capsys.readouterr()
+        assert rc == 0
+        manifest = json.loads((out / "manifest.json").read_text())
+        assert manifest["config"]["hair_volume"] is (h == "on")
+        assert (manifest["hair_volume"] is None) is (h == "off")
+        cap = Capture.open(out)
+        masks[h] = np.stack([cap.mask("E001_neutral", "000000", c) for c in cap.camera_ids])
+    # hair volume only adds to the silhouette
+    grown = (masks["on"] > 0.5) & ~(masks["off"] > 0.5)
+    shrunk = ~(masks["on"] > 0.5) & (masks["off"] > 0.5)
+    assert grown.sum() > 10 and shrunk.sum() <= 2
