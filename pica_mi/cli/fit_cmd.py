@@ -76,7 +76,12 @@ def add_parser(sub) -> None:
     pva.add_argument("--batch", type=int, default=None, help="images per step (default 4)")
     pva.add_argument("--samples", type=int, default=None, help="samples per ray n_s")
     pva.add_argument("--lr", type=float, default=None)
-    pva.add_argument("--seed", type=int, default=0)
+    pva.add_argument("--seed", type=int, default=0,
+                     help="seeds the training and, without --splits-from, the splits")
+    pva.add_argument("--splits-from", default=None, metavar="RUN",
+                     help="take the held-out identities, cameras, segments and conditioning "
+                          "pool from another run (its splits.json, or that file itself), so "
+                          "runs of other seeds or models share one test set")
     pva.add_argument("--heldout-identities", type=int, default=None,
                      help="identities never trained on (default 4)")
     pva.add_argument("--heldout-cameras", type=int, default=None, help="default 6")
@@ -240,7 +245,16 @@ def _pva_method(args, out):
             if cfg.batch_size % dist.world_size():
                 raise ValueError(f"--batch {cfg.batch_size} does not split evenly over "
                                  f"{dist.world_size()} processes")
-            method = create_run(args.corpus, out, cfg, seed=args.seed, progress=not args.quiet)
+            splits = None
+            if args.splits_from:
+                from pathlib import Path
+
+                from pica_mi.pva.datamanager import PVASplits
+
+                src = Path(args.splits_from)
+                splits = PVASplits.load(src / "splits.json" if src.is_dir() else src)
+            method = create_run(args.corpus, out, cfg, seed=args.seed, progress=not args.quiet,
+                                splits=splits)
     except Exception as exc:
         dist.broadcast_object(f"{type(exc).__name__}: {exc}")
         raise

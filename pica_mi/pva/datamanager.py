@@ -71,6 +71,25 @@ class PVASplits:
         except (OSError, UnicodeDecodeError, json.JSONDecodeError, TypeError) as exc:
             raise ValueError(f"{path}: not a PVA splits file ({exc})") from None
 
+    def check_against(self, identities: list[str], capture: Capture) -> None:
+        """ValueError naming what these splits list that the corpus lacks (identities, or
+        cameras and segments of its first capture), or when nothing is left to train on."""
+        missing = []
+        for what, listed, have in (
+                ("identities", self.train_identities + self.heldout_identities, identities),
+                ("cameras", self.train_cameras + self.heldout_cameras
+                 + self.conditioning_cameras, capture.camera_ids),
+                ("segments", self.train_segments + self.heldout_segments,
+                 list(capture.segments))):
+            lost = sorted(set(listed) - set(have))
+            if lost:
+                missing.append(f"{what} {', '.join(lost)}")
+        if missing:
+            raise ValueError("the splits name what the corpus does not have: "
+                             + "; ".join(missing))
+        if not self.train_identities or not self.conditioning_cameras:
+            raise ValueError("the splits leave no identity to train on or no conditioning pool")
+
 
 def frontal_order(cameras: dict, ids: list[str]) -> list[str]:
     """``ids`` sorted by the angle between each camera's position and the rig's mean

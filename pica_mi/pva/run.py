@@ -30,17 +30,29 @@ def is_pva_run(path) -> bool:
 
 
 def create_run(corpus_dir, run_dir, cfg: PVARunConfig, seed: int = 0,
-               progress: bool = True) -> PVAMethod:
-    """Choose and record the splits and the configuration, and build the method (seeded)."""
+               progress: bool = True, splits: PVASplits | None = None) -> PVAMethod:
+    """Choose (or take ``splits``, e.g. another run's, so that runs of different seeds or
+    models share their test set) and record the splits and the configuration, and build the
+    method (seeded)."""
     from pica_mi.capture import Capture
 
     root, names = read_corpus(corpus_dir)
     run_dir = Path(run_dir)
     if (run_dir / RUN_FILE).exists():
         raise ValueError(f"{run_dir} already holds a PVA run; use --resume or another --out")
-    splits = make_pva_splits(names, Capture.open(root / names[0]), cfg.n_heldout_identities,
-                             cfg.n_heldout_cameras, cfg.n_heldout_segments,
-                             cfg.conditioning_pool, seed)
+    first = Capture.open(root / names[0])
+    if splits is None:
+        splits = make_pva_splits(names, first, cfg.n_heldout_identities, cfg.n_heldout_cameras,
+                                 cfg.n_heldout_segments, cfg.conditioning_pool, seed)
+    else:
+        splits.check_against(names, first)
+        if max(cfg.train_views) > len(splits.conditioning_cameras):
+            raise ValueError(f"train_views {cfg.train_views} exceed the splits' conditioning "
+                             f"pool ({len(splits.conditioning_cameras)} cameras)")
+        cfg.n_heldout_identities = len(splits.heldout_identities)
+        cfg.n_heldout_cameras = len(splits.heldout_cameras)
+        cfg.n_heldout_segments = len(splits.heldout_segments)
+        cfg.conditioning_pool = len(splits.conditioning_cameras)
     torch.manual_seed(seed)
     method = PVAMethod(root, splits, cfg, progress=progress)  # reads the corpus: fail first
     run_dir.mkdir(parents=True, exist_ok=True)

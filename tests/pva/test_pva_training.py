@@ -171,6 +171,18 @@ def test_fit_eval_render_report_from_the_command_line(tiny_corpus, tiny_runs, tm
     assert info["config"]["field"]["cf_residual"] is False
     from pica_mi.pva.config import run_config
     assert run_config("small").features["image_skip"] is True
+
+    # another seed on the same test set: the splits come from the first run
+    seeded = tmp_path / "cli_run_seed1"
+    assert main(["fit", "pva", "--corpus", str(tiny_corpus), "--out", str(seeded),
+                 "--iters", "1", "--samples", "8", "--ray-grid", "4", "--batch", "1",
+                 "--views", "1", "--hidden", "8", "--seed", "1", "--splits-from", str(run),
+                 "--quiet"]) == 0
+    assert json.loads((seeded / "splits.json").read_text()) == \
+        json.loads((run / "splits.json").read_text())
+    info1 = json.loads((seeded / "pva.json").read_text())
+    assert info1["seed"] == 1 and info1["config"]["conditioning_pool"] == 3
+    assert info1["config"]["n_heldout_cameras"] == 2
     assert "image_skip" not in run_config("paper").features
 
     out = tmp_path / "metrics.json"
@@ -235,6 +247,11 @@ def test_fit_eval_render_report_from_the_command_line(tiny_corpus, tiny_runs, tm
      "--hidden widths must be >= 1"),
     (["fit", "pva", "--corpus", "{corpus}", "--out", "{tmp}/r", "--aggregation", "mean",
       "--cf-depth", "on"], "cf_depth feeds N_cf"),
+    (["fit", "pva", "--corpus", "{corpus}", "--out", "{tmp}/r", "--splits-from",
+      "{tmp}/bogus_splits.json"], "the splits name what the corpus does not have: "
+                                  "identities nobody"),
+    (["fit", "pva", "--corpus", "{corpus}", "--out", "{tmp}/r", "--splits-from", "{tmp}"],
+     "splits.json: missing"),
     (["eval", "{pva}", "--split", "bogus", "--out", "{tmp}/m.json"], "unknown split 'bogus'"),
     (["eval", "{pva}", "--split", "unseen-identities", "--views", "9", "--out", "{tmp}/m.json",
       "--lpips", "none"], "conditioning pool has 3 cameras"),
@@ -249,6 +266,9 @@ def test_bad_input_gives_one_error_line(tiny_corpus, tiny_runs, tmp_path, capsys
 
     argv = [a.replace("{tmp}", str(tmp_path)).replace("{pva}", str(tiny_runs["pva"]))
             .replace("{corpus}", str(tiny_corpus)) for a in argv]
+    bogus = json.loads((tiny_runs["pva"] / "splits.json").read_text())
+    bogus["heldout_identities"] = ["nobody"]
+    (tmp_path / "bogus_splits.json").write_text(json.dumps(bogus))
     assert main(argv) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and err[0].startswith("pica-mi: error:") and message in err[0], err
