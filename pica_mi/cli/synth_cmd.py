@@ -26,7 +26,7 @@ def add_parser(sub) -> None:
                         "(default: on for pva, off otherwise)")
     p.add_argument("--hair-volume", choices=["on", "off"], default=None,
                    help="per-person hair shells over the scalp: bobs, side volume, buns "
-                        "(default: on for pva, off otherwise)")
+                        "(default: off)")
     p.add_argument("--seed", type=int, default=None)
     p.add_argument("--overwrite", action="store_true", help="allow a non-empty output folder")
     p.add_argument("--quiet", action="store_true", help="no progress bar")

@@ -48,14 +48,14 @@ class SynthConfig:
 
 def preset(name: str, **overrides) -> SynthConfig:
     """``pica`` (one person, 8 expression segments, 40 cameras), ``pva`` (several people, a
-    few expressions each, with per-person styles and hair volumes: :mod:`pica_mi.synth.styles`,
-    :mod:`pica_mi.synth.hair`), ``monocular``
+    few expressions each, with per-person styles: :mod:`pica_mi.synth.styles`; hair volumes,
+    :mod:`pica_mi.synth.hair`, are an option), ``monocular``
     (one moving camera, a talking-head sequence)."""
     if name == "pica":
         cfg = SynthConfig(preset="pica")
     elif name == "pva":
         cfg = SynthConfig(preset="pva", n_identities=8, segments=dict(PVA_SEGMENTS),
-                          frames_per_segment=1, styles=True, hair_volume=True)
+                          frames_per_segment=1, styles=True)
     elif name == "monocular":
         cfg = SynthConfig(preset="monocular", n_cameras=1, monocular=True,
                           segments={"S001_talking": {}}, frames_per_segment=48,

@@ -157,8 +157,7 @@ def test_corpus_and_monocular_presets(tmp_path, variant_name):
     # the pva preset gives people styles, recorded per person; the pica preset does not
     assert a.manifest["config"]["styles"] is True
     assert a.manifest["styles"]["beard"] in ("none", "moustache", "goatee", "circle", "full")
-    assert a.manifest["config"]["hair_volume"] is True
-    assert 1 <= len(a.manifest["hair_volume"]["lobes"]) <= 3
+    assert a.manifest["config"]["hair_volume"] is False and a.manifest["hair_volume"] is None
     cid = a.camera_ids[0]
     assert np.abs(a.image("E001_neutral", "000000", cid)
                   - b.image("E001_neutral", "000000", cid)).mean() > 0.01
@@ -201,6 +200,8 @@ def test_synth_cli_hair_volume_switch(tmp_path, capsys, variant_name):
         manifest = json.loads((out / "manifest.json").read_text())
         assert manifest["config"]["hair_volume"] is (h == "on")
         assert (manifest["hair_volume"] is None) is (h == "off")
+        if h == "on":
+            assert 1 <= len(manifest["hair_volume"]["lobes"]) <= 3
         cap = Capture.open(out)
         masks[h] = np.stack([cap.mask("E001_neutral", "000000", c) for c in cap.camera_ids])
     # hair volume only adds to the silhouette
