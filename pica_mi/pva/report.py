@@ -216,7 +216,7 @@ def _markdown(data: dict) -> str:
               "| method | views | MSE | PSNR | SSIM | LPIPS |", "|---|---|---|---|---|---|"]
     for label, per in data["views"].items():
         for n, row in per.items():
-            lines.append(f"| {meta[label]['method']} | {n} | {_fmt(row['mse'])} | "
+            lines.append(f"| {meta[label]['method']} (`{label}`) | {n} | {_fmt(row['mse'])} | "
                          f"{_fmt(row['psnr'])} | {_fmt(row['ssim'], 4)} | "
                          f"{_fmt(row.get('lpips'), 4)} |")
     paired = [p for p in data.get("paired", []) if p["key"] == "mse"]

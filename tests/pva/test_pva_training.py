@@ -238,6 +238,8 @@ def test_fit_eval_render_report_from_the_command_line(tiny_corpus, tiny_runs, tm
     assert p2["ratio"] == pytest.approx(data["table"]["pva"]["mse_vs_cnerf"], rel=1e-6)
     assert p2["diff_ci95"][0] <= p2["mean_diff"] <= p2["diff_ci95"][1]
     assert "Paired comparison" in text and "per_image" not in data["table"]["pva"]
+    # views rows name their run: two runs of one method (other seeds) stay apart
+    assert "(`cnerf`) | 1 |" in text and "(`pva`) | 2 |" in text
 
 
 @pytest.mark.parametrize("argv, message", [
