@@ -4,8 +4,8 @@ The PVA paper's comparison (section 4.2) names "hair length" among the local det
 identity code loses on unseen people; in a real capture it changes the head's silhouette,
 and so the largest share of a whole-image error. The procedural head's hair is a thin layer
 painted on the scalp, the same shape for everyone. A corpus made with hair volume
-(``SynthConfig.hair_volume``, ``pica-mi synth --hair-volume on``; off by default) moves each ``hair`` vertex
-outwards, away from the centre of the sphere fitted to the scalp, by
+(``SynthConfig.hair_volume``, ``pica-mi synth --hair-volume on``; off by default) moves each
+``hair`` vertex outwards, away from the centre of the sphere fitted to the scalp, by
 
     t(v) = w(v) (base + sum_k a_k exp((cos angle(u(v), d_k) - 1) / s_k^2))
 
