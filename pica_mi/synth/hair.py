@@ -102,11 +102,11 @@ def displace_hair(vertices: np.ndarray, weights: np.ndarray, center: np.ndarray,
                   volume: HairVolume) -> np.ndarray:
     """``vertices`` (N, 3) with each moved ``weights * thickness`` mm away from ``center``
     (none further than it can go while each coordinate stays within ``volume.max_extent_mm``)."""
-    v = np.asarray(vertices, np.float64)
-    out = v.copy()
     idx = np.flatnonzero(weights > 0)
     if idx.size == 0:
         return vertices.copy()
+    v = np.asarray(vertices, np.float64)
+    out = v.copy()
     r = v[idx] - center
     u = r / np.maximum(np.linalg.norm(r, axis=1, keepdims=True), 1e-9)
     t = weights[idx] * volume.thickness(u)
