@@ -10,14 +10,15 @@ turntable videos); ``MetricsAccumulator(lpips="alex")`` adds LPIPS to every imag
 from __future__ import annotations
 
 from pica_mi.metrics.image_metrics import (SSIM_K1, SSIM_K2, SSIM_WIN, image_metrics,
-                                           lpips_255, mse_255, psnr_from_mse, ssim_255, to_255)
+                                           lpips_255, mse_255, mse_regions,
+                                           psnr_from_mse, ssim_255, to_255)
 from pica_mi.metrics.lpips import (LPIPS, LPIPSWeightsMissing, default_lpips_cache,
                                    fetch_lpips_weights, lpips_distance)
 from pica_mi.metrics.report import (MetricsAccumulator, error_heatmap, evenly_spaced, image_grid,
                                     markdown_table, per_image_path, read_metrics_json,
                                     turntable, write_metrics_json)
 
-__all__ = ["to_255", "mse_255", "psnr_from_mse", "ssim_255", "image_metrics",
+__all__ = ["to_255", "mse_255", "mse_regions", "psnr_from_mse", "ssim_255", "image_metrics",
            "SSIM_WIN", "SSIM_K1", "SSIM_K2", "lpips_255",
            "LPIPS", "lpips_distance", "LPIPSWeightsMissing", "fetch_lpips_weights",
            "default_lpips_cache",

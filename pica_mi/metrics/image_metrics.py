@@ -38,8 +38,8 @@ import numpy as np
 
 from pica_mi.capture.images import linear_to_srgb
 
-__all__ = ["SSIM_WIN", "SSIM_K1", "SSIM_K2", "to_255", "mse_255", "psnr_from_mse",
-           "ssim_255", "lpips_255", "image_metrics"]
+__all__ = ["SSIM_WIN", "SSIM_K1", "SSIM_K2", "to_255", "mse_255", "mse_regions",
+           "psnr_from_mse", "ssim_255", "lpips_255", "image_metrics"]
 
 SSIM_WIN = 7        #: side of the square uniform SSIM window (pixels)
 SSIM_K1 = 0.01      #: SSIM luminance constant, C1 = (K1 * data_range)**2
@@ -135,6 +135,28 @@ def mse_255(pred, gt, mask=None) -> float:
     """
     p255, g255, fg = _prepare(pred, gt, mask)
     return _mse(p255, g255, fg)
+
+
+def mse_regions(pred, gt, mask, band_px: int = 2) -> dict:
+    """Where an image's MSE comes from: ``{"silhouette": ..., "head": ..., "background": ...}``,
+    the squared error summed over each region and divided by the number of ALL pixels (and
+    channels), so that the three add up to :func:`mse_255` of the whole image.
+
+    ``silhouette`` is the band of pixels within ``band_px`` of the mask's outline (on either
+    side; distance max(|dx|, |dy|); the image's edge is no outline), ``head`` the foreground
+    inside it, ``background`` the rest."""
+    from scipy import ndimage
+
+    if band_px < 1:
+        raise ValueError(f"band_px must be >= 1, got {band_px}")
+    p255, g255, fg = _prepare(pred, gt, mask)
+    sq = ((p255 - g255) ** 2).mean(-1)                       # (H, W)
+    square = np.ones((3, 3), bool)                          # distance: max(|dx|, |dy|)
+    band = ndimage.binary_dilation(fg, square, iterations=band_px) & \
+        ~ndimage.binary_erosion(fg, square, iterations=band_px, border_value=1)
+    n = sq.size
+    return {"silhouette": float(sq[band].sum() / n), "head": float(sq[fg & ~band].sum() / n),
+            "background": float(sq[~fg & ~band].sum() / n)}
 
 
 def psnr_from_mse(mse: float, peak: float = _PEAK) -> float:

@@ -212,6 +212,17 @@ def _markdown(data: dict) -> str:
                      f"{_fmt(row.get('mse_vs_cnerf'), 3)} | {_fmt(row.get('mse_face'))} | "
                      f"{_fmt(row.get('mse_face_vs_cnerf'), 3)} | {row['n_images']} | "
                      f"{m.get('network', '-')} | {train} |")
+    regions = {label: row for label, row in table.items() if "mse_silhouette" in row}
+    if regions:
+        lines += ["", "## Where the error is", "",
+                  "The whole-image MSE split into the band within 2 pixels of the head's "
+                  "outline, the head inside it and the background outside it (each region's "
+                  "squared error over all pixels, so the three add up to the MSE).", "",
+                  "| method | MSE | silhouette | head | background |", "|---|---|---|---|---|"]
+        for label, row in regions.items():
+            lines.append(f"| {meta[label]['method']} (`{label}`) | {_fmt(row['mse'])} | "
+                         f"{_fmt(row['mse_silhouette'])} | {_fmt(row.get('mse_head'))} | "
+                         f"{_fmt(row.get('mse_background'))} |")
     lines += ["", "## Number of conditioning views", "",
               "| method | views | MSE | PSNR | SSIM | LPIPS |", "|---|---|---|---|---|---|"]
     for label, per in data["views"].items():

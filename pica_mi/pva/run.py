@@ -88,13 +88,15 @@ def evaluate(method: PVAMethod, split: str, n_views: int = 2, max_images: int | 
              grid_path=None, progress: bool = True, lpips: str | None = "alex"
              ) -> tuple[dict, list]:
     """Metrics of ``split`` with ``n_views`` conditioning views (MSE on 0-255 images over
-    the whole image, PSNR, SSIM, LPIPS; and ``mse_face``, the MSE over the head mask, where
-    the corpus has masks) and the per-image list; an image grid of a few samples when
-    ``grid_path`` is given."""
+    the whole image, PSNR, SSIM, LPIPS; where the corpus has masks also ``mse_face``, the
+    MSE over the head mask, and ``mse_silhouette`` / ``mse_head`` / ``mse_background``, the
+    shares of the whole-image MSE within 2 pixels of the head's outline, inside it and
+    outside it: :func:`pica_mi.metrics.mse_regions`) and the per-image list; an image grid
+    of a few samples when ``grid_path`` is given."""
     from tqdm.auto import tqdm
 
     from pica_mi.metrics import MetricsAccumulator, evenly_spaced, image_grid
-    from pica_mi.metrics.image_metrics import mse_255
+    from pica_mi.metrics.image_metrics import mse_255, mse_regions
 
     if split not in PVA_SPLITS:
         raise ValueError(f"unknown split '{split}'; choose one of {', '.join(PVA_SPLITS)}")
@@ -112,7 +114,11 @@ def evaluate(method: PVAMethod, split: str, n_views: int = 2, max_images: int | 
     for k, s in enumerate(tqdm(samples, desc=f"eval {split} ({n_views} views)",
                                disable=not progress)):
         p = method.predict(s)
-        extra = {} if p["mask"] is None else {"mse_face": mse_255(p["rgb"], p["gt"], p["mask"])}
+        extra = {}
+        if p["mask"] is not None:
+            extra["mse_face"] = mse_255(p["rgb"], p["gt"], p["mask"])
+            for region, v in mse_regions(p["rgb"], p["gt"], p["mask"]).items():
+                extra[f"mse_{region}"] = v
         acc.add(f"{s.identity}/{s.segment}/{s.frame}/{s.target}", p["rgb"], p["gt"],
                 identity=s.identity, segment=s.segment, frame=s.frame, camera=s.target, **extra)
         if k in pick:

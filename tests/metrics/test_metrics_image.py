@@ -9,7 +9,8 @@ import pytest
 from skimage.metrics import structural_similarity
 
 from pica_mi.capture.images import srgb_to_linear, write_image
-from pica_mi.metrics import image_metrics, mse_255, psnr_from_mse, ssim_255, to_255
+from pica_mi.metrics import (image_metrics, mse_255, mse_regions, psnr_from_mse, ssim_255,
+                             to_255)
 
 SIZES = [(7, 7), (8, 13), (37, 53), (53, 37), (64, 64), (100, 31)]
 
@@ -116,6 +117,40 @@ def test_masked_mse_ignores_background():
     m4[0, 0:4] = 1
     assert mse_255(pred2, gt, m4) == pytest.approx(36.0 / 4)
     assert mse_255(pred2, gt, m4) > mse_255(pred2, gt)
+
+
+def test_mse_regions_split_the_error_by_distance_to_the_outline():
+    gt = np.full((30, 30, 3), 0.2, np.float32)
+    mask = np.zeros((30, 30), np.float32)
+    mask[10:20, 10:20] = 1.0                       # a 10 x 10 head
+    hit = np.float32(srgb_to_linear((to_255(gt)[0, 0, 0] + 10) / 255))  # +10 code values
+    parts = {}
+    for where, (y, x) in {"head": (15, 15), "silhouette": (10, 12), "outside": (8, 15),
+                          "background": (2, 2)}.items():
+        pred = gt.copy()
+        pred[y, x] = hit
+        parts[where] = mse_regions(pred, gt, mask)
+        total = sum(parts[where].values())
+        assert total == pytest.approx(mse_255(pred, gt), rel=1e-12)
+        assert total == pytest.approx(100.0 / 900)
+    assert parts["head"]["head"] > 0 and parts["head"]["silhouette"] == 0
+    # on the outline, and 2 pixels outside it: both in the band
+    assert parts["silhouette"]["silhouette"] > 0 and parts["outside"]["silhouette"] > 0
+    assert parts["background"]["background"] > 0 and parts["background"]["silhouette"] == 0
+    # the band is 2 pixels wide on either side: 4 rings of a 10 x 10 square
+    band_px = 14 * 14 - 6 * 6
+    all_wrong = np.full_like(gt, hit)
+    r = mse_regions(all_wrong, gt, mask)
+    assert r["silhouette"] == pytest.approx(100.0 * band_px / 900)
+    assert r["head"] == pytest.approx(100.0 * 36 / 900)
+    # a head cut off by the image's edge has no outline there
+    edge = np.zeros((30, 30), np.float32)
+    edge[:, :10] = 1.0
+    assert mse_regions(all_wrong, gt, edge)["silhouette"] == pytest.approx(100.0 * 4 * 30 / 900)
+    with pytest.raises(ValueError, match="band_px"):
+        mse_regions(gt, gt, mask, band_px=0)
+    with pytest.raises(ValueError, match="no foreground"):
+        mse_regions(gt, gt, np.zeros((30, 30), np.float32))
 
 
 # ---------------------------------------------------------------------------- SSIM

@@ -223,6 +223,11 @@ def test_fit_eval_render_report_from_the_command_line(tiny_corpus, tiny_runs, tm
     assert data["table"]["cnerf"]["mse_face_vs_cnerf"] == pytest.approx(1.0)
     # the face is where the error is: its MSE exceeds the whole image's
     assert data["table"]["pva"]["mse_face"] > data["table"]["pva"]["mse"]
+    # the regions' shares add up to the whole-image MSE
+    row = data["table"]["pva"]
+    assert row["mse_silhouette"] + row["mse_head"] + row["mse_background"] == \
+        pytest.approx(row["mse"], rel=1e-9)
+    assert min(row["mse_silhouette"], row["mse_head"]) > 0
     assert set(data["views"]["pva"]) == {"1", "2"}
     text = (rep / "report.md").read_text()
     assert "cNeRF" in text and "camera-summarized (residual N_cf)" in text
@@ -238,6 +243,7 @@ def test_fit_eval_render_report_from_the_command_line(tiny_corpus, tiny_runs, tm
     assert p2["ratio"] == pytest.approx(data["table"]["pva"]["mse_vs_cnerf"], rel=1e-6)
     assert p2["diff_ci95"][0] <= p2["mean_diff"] <= p2["diff_ci95"][1]
     assert "Paired comparison" in text and "per_image" not in data["table"]["pva"]
+    assert "## Where the error is" in text
     # views rows name their run: two runs of one method (other seeds) stay apart
     assert "(`cnerf`) | 1 |" in text and "(`pva`) | 2 |" in text
 
