@@ -67,6 +67,22 @@ def network(method) -> str:
     return "-".join(str(v) for v in (spec.n_in, *spec.hidden, spec.n_out))
 
 
+def cnerf_references(meta: dict) -> dict:
+    """label -> the label of the cNeRF run its ``MSE / cNeRF`` is taken against: the first
+    cNeRF trained on the same people of the same corpus (``meta[label]["corpus"]`` and
+    ``["trained_on"]``, a list of identities), else the first cNeRF of the report; runs
+    are left out when the report has no cNeRF."""
+    cnerfs = [lab for lab, m in meta.items() if m["model"] == "cnerf"]
+    if not cnerfs:
+        return {}
+
+    def people(lab):
+        return meta[lab].get("corpus"), tuple(sorted(meta[lab].get("trained_on") or ()))
+
+    return {lab: next((c for c in cnerfs if people(c) == people(lab)), cnerfs[0])
+            for lab in meta}
+
+
 def paired_comparison(a: list[dict], b: list[dict], key: str = "mse", n_boot: int = 2000,
                       seed: int = 0) -> dict | None:
     """Run A against run B on the images both evaluated (matched by ``name``).
@@ -150,6 +166,8 @@ def pva_report(runs: dict, out, views=(1, 2, 3, 4), table_views: int = 2,
             counts = sorted(set(counts) | {table_views})
         W, H = method.data.size
         meta[label] = {"run": str(run_dir), "method": describe(method), "model": cfg.model,
+                       "corpus": str(method.data.root),
+                       "trained_on": list(method.data.splits.train_identities),
                        "aggregation": cfg.field.aggregation if cfg.model == "pva" else None,
                        "config": cfg.name, "network": network(method),
                        "resolution": f"{W}x{H}",
@@ -164,12 +182,14 @@ def pva_report(runs: dict, out, views=(1, 2, 3, 4), table_views: int = 2,
             ablation[label][n] = summary
             if n == table_views or fixed:
                 table[label] = summary
-    ref = next((lab for lab, m in meta.items() if m["model"] == "cnerf"), None)
-    if ref is not None and ref in table:
-        for label, row in table.items():
-            row["mse_vs_cnerf"] = row["mse"] / table[ref]["mse"]
-            if "mse_face" in row and "mse_face" in table[ref]:
-                row["mse_face_vs_cnerf"] = row["mse_face"] / table[ref]["mse_face"]
+    for label, ref in cnerf_references(meta).items():
+        row = table.get(label)
+        if row is None or ref not in table:
+            continue
+        row["cnerf_reference"] = ref
+        row["mse_vs_cnerf"] = row["mse"] / table[ref]["mse"]
+        if "mse_face" in row and "mse_face" in table[ref]:
+            row["mse_face_vs_cnerf"] = row["mse_face"] / table[ref]["mse_face"]
     labels = list(runs)
     paired = []
     for i, la in enumerate(labels):
@@ -202,16 +222,24 @@ def _markdown(data: dict) -> str:
     lines.append(f"Resolution {first.get('resolution')}, {first.get('samples_per_ray')} samples "
                  "per ray; MSE on 0-255 images (whole image; 'face': over the head mask), PSNR "
                  "in dB, SSIM, LPIPS.")
+    several = len({row.get("cnerf_reference") for row in table.values()} - {None}) > 1
+    if several:
+        lines.append("Each run's MSE / cNeRF is against the cNeRF trained on the same people "
+                     "(named after the ratio).")
     lines += ["", "| method | MSE | PSNR | SSIM | LPIPS | MSE / cNeRF | MSE face | face / cNeRF "
-              "| images | network N | training |", "|---|---|---|---|---|---|---|---|---|---|---|"]
+              "| images | people trained on | network N | training |",
+              "|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for label, row in table.items():
         m = meta[label]
         train = f"{m.get('steps', '-')} steps, {m.get('minutes', '-')} min"
+        ratio = _fmt(row.get("mse_vs_cnerf"), 3)
+        if several and row.get("cnerf_reference"):
+            ratio += f" (`{row['cnerf_reference']}`)"
+        people = len(m["trained_on"]) if m.get("trained_on") is not None else "-"
         lines.append(f"| {m['method']} (`{label}`) | {_fmt(row['mse'])} | {_fmt(row['psnr'])} | "
-                     f"{_fmt(row['ssim'], 4)} | {_fmt(row.get('lpips'), 4)} | "
-                     f"{_fmt(row.get('mse_vs_cnerf'), 3)} | {_fmt(row.get('mse_face'))} | "
-                     f"{_fmt(row.get('mse_face_vs_cnerf'), 3)} | {row['n_images']} | "
-                     f"{m.get('network', '-')} | {train} |")
+                     f"{_fmt(row['ssim'], 4)} | {_fmt(row.get('lpips'), 4)} | {ratio} | "
+                     f"{_fmt(row.get('mse_face'))} | {_fmt(row.get('mse_face_vs_cnerf'), 3)} | "
+                     f"{row['n_images']} | {people} | {m.get('network', '-')} | {train} |")
     regions = {label: row for label, row in table.items() if "mse_silhouette" in row}
     if regions:
         lines += ["", "## Where the error is", "",

@@ -244,6 +244,10 @@ def test_fit_eval_render_report_from_the_command_line(tiny_corpus, tiny_runs, tm
     assert p2["diff_ci95"][0] <= p2["mean_diff"] <= p2["diff_ci95"][1]
     assert "Paired comparison" in text and "per_image" not in data["table"]["pva"]
     assert "## Where the error is" in text
+    assert data["table"]["pva"]["cnerf_reference"] == "cnerf"
+    assert data["runs"]["pva"]["trained_on"] == data["runs"]["cnerf"]["trained_on"]
+    # one cNeRF: the ratio cells do not name it
+    assert "| people trained on |" in text and "1.000 (`cnerf`)" not in text
     # views rows name their run: two runs of one method (other seeds) stay apart
     assert "(`cnerf`) | 1 |" in text and "(`pva`) | 2 |" in text
 
@@ -313,6 +317,32 @@ def test_paired_comparison_matches_images_by_name():
     c2 = paired_comparison(a2, b)
     assert c2["a_better"] == 0.5 and c2["diff_ci95"][0] < 0.0 < c2["diff_ci95"][1]
     assert paired_comparison(a[:1], b) is None
+
+
+def test_each_run_is_compared_with_the_cnerf_trained_on_the_same_people():
+    from pica_mi.pva.report import cnerf_references
+
+    few, many = ["a", "b"], ["a", "b", "c", "d"]
+    meta = {"pva": {"model": "pva", "corpus": "c24", "trained_on": few},
+            "cnerf": {"model": "cnerf", "corpus": "c24", "trained_on": list(reversed(few))},
+            "pva_many": {"model": "pva", "corpus": "c54", "trained_on": many},
+            "cnerf_many": {"model": "cnerf", "corpus": "c54", "trained_on": many},
+            "other": {"model": "pva", "corpus": "elsewhere", "trained_on": few}}
+    assert cnerf_references(meta) == {"pva": "cnerf", "cnerf": "cnerf",
+                                      "pva_many": "cnerf_many", "cnerf_many": "cnerf_many",
+                                      "other": "cnerf"}  # no match: the first cNeRF
+    assert cnerf_references({"pva": meta["pva"]}) == {}
+
+    from pica_mi.pva.report import _markdown
+
+    row = {"mse": 50.0, "psnr": 30.0, "ssim": 0.9, "n_images": 3}
+    data = {"table_views": 2, "views": {}, "paired": [],
+            "runs": {lab: {**m, "method": lab} for lab, m in meta.items()},
+            "table": {lab: {**row, "mse_vs_cnerf": 0.5, "cnerf_reference": ref}
+                      for lab, ref in cnerf_references(meta).items()}}
+    text = _markdown(data)
+    assert "0.500 (`cnerf_many`)" in text and "0.500 (`cnerf`)" in text
+    assert "| 4 |" in text  # people trained on
 
 
 def test_report_reuses_evaluations_of_the_same_checkpoint(tiny_runs, tmp_path, monkeypatch):
