@@ -82,6 +82,9 @@ def add_parser(sub) -> None:
                      help="take the held-out identities, cameras, segments and conditioning "
                           "pool from another run (its splits.json, or that file itself), so "
                           "runs of other seeds or models share one test set")
+    pva.add_argument("--train-on-rest", action="store_true",
+                     help="with --splits-from: train on every identity of the corpus that "
+                          "those splits do not hold out (more people, the same test set)")
     pva.add_argument("--heldout-identities", type=int, default=None,
                      help="identities never trained on (default 4)")
     pva.add_argument("--heldout-cameras", type=int, default=None, help="default 6")
@@ -246,13 +249,18 @@ def _pva_method(args, out):
                 raise ValueError(f"--batch {cfg.batch_size} does not split evenly over "
                                  f"{dist.world_size()} processes")
             splits = None
+            if args.train_on_rest and not args.splits_from:
+                raise ValueError("--train-on-rest needs --splits-from (the splits whose "
+                                 "held-out people stay held out)")
             if args.splits_from:
                 from pathlib import Path
 
-                from pica_mi.pva.datamanager import PVASplits
+                from pica_mi.pva.datamanager import PVASplits, read_corpus
 
                 src = Path(args.splits_from)
                 splits = PVASplits.load(src / "splits.json" if src.is_dir() else src)
+                if args.train_on_rest:
+                    splits = splits.training_on_the_rest(read_corpus(args.corpus)[1])
             method = create_run(args.corpus, out, cfg, seed=args.seed, progress=not args.quiet,
                                 splits=splits)
     except Exception as exc:

@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import json
 import os
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -70,6 +70,13 @@ class PVASplits:
             raise FileNotFoundError(f"{path}: missing") from None
         except (OSError, UnicodeDecodeError, json.JSONDecodeError, TypeError) as exc:
             raise ValueError(f"{path}: not a PVA splits file ({exc})") from None
+
+    def training_on_the_rest(self, identities: list[str]) -> PVASplits:
+        """These splits with every one of ``identities`` (a corpus's) that is not held out
+        trained on: a larger training set with the same test set."""
+        held = set(self.heldout_identities)
+        return replace(self, train_identities=[i for i in identities if i not in held],
+                       extra={**self.extra, "trained_on_the_rest": True})
 
     def check_against(self, identities: list[str], capture: Capture) -> None:
         """ValueError naming what these splits list that the corpus lacks (identities, or

@@ -183,6 +183,20 @@ def test_fit_eval_render_report_from_the_command_line(tiny_corpus, tiny_runs, tm
     info1 = json.loads((seeded / "pva.json").read_text())
     assert info1["seed"] == 1 and info1["config"]["conditioning_pool"] == 3
     assert info1["config"]["n_heldout_cameras"] == 2
+    # the same test set, more people: splits that train on one person, grown to the rest
+    first = json.loads((run / "splits.json").read_text())
+    few = {**first, "train_identities": first["train_identities"][:1]}
+    (tmp_path / "few.json").write_text(json.dumps(few))
+    grown = tmp_path / "cli_run_rest"
+    assert main(["fit", "pva", "--corpus", str(tiny_corpus), "--out", str(grown),
+                 "--iters", "1", "--samples", "8", "--ray-grid", "4", "--batch", "1",
+                 "--views", "1", "--hidden", "8", "--splits-from", str(tmp_path / "few.json"),
+                 "--train-on-rest", "--quiet"]) == 0
+    rest = json.loads((grown / "splits.json").read_text())
+    assert len(first["train_identities"]) == 2
+    assert sorted(rest["train_identities"]) == sorted(first["train_identities"])
+    assert rest["heldout_identities"] == first["heldout_identities"]
+    assert rest["heldout_cameras"] == first["heldout_cameras"]
     assert "image_skip" not in run_config("paper").features
 
     out = tmp_path / "metrics.json"
@@ -264,6 +278,8 @@ def test_fit_eval_render_report_from_the_command_line(tiny_corpus, tiny_runs, tm
                                   "identities nobody"),
     (["fit", "pva", "--corpus", "{corpus}", "--out", "{tmp}/r", "--splits-from", "{tmp}"],
      "splits.json: missing"),
+    (["fit", "pva", "--corpus", "{corpus}", "--out", "{tmp}/r", "--train-on-rest"],
+     "--train-on-rest needs --splits-from"),
     (["eval", "{pva}", "--split", "bogus", "--out", "{tmp}/m.json"], "unknown split 'bogus'"),
     (["eval", "{pva}", "--split", "unseen-identities", "--views", "9", "--out", "{tmp}/m.json",
       "--lpips", "none"], "conditioning pool has 3 cameras"),
