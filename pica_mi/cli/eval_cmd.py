@@ -20,6 +20,9 @@ def add_parser(sub) -> None:
     p.add_argument("--capture", default=None, help="capture folder, if it moved")
     p.add_argument("--corpus", default=None, help="(PVA runs) corpus folder, if it moved")
     p.add_argument("--max-images", type=int, default=None, help="evaluate at most N views")
+    p.add_argument("--samples", type=int, default=None,
+                   help="(PVA runs) samples per ray for the renders (default: the n_s the run "
+                        "was trained with)")
     p.add_argument("--lpips", default="alex", choices=["alex", "vgg", "none"],
                    help="LPIPS network (default alex; left out with a warning when its weights "
                         "are not installed: pica-mi assets lpips)")
@@ -41,6 +44,8 @@ def run(args) -> int:
         raise ValueError(f"--max-images must be >= 1, got {args.max_images}")
     if is_pva_run(args.run_dir):
         return run_pva(args)
+    if args.samples is not None:
+        raise ValueError("--samples is for PVA runs (volume rendering)")
     if args.split not in SPLIT_NAMES:
         raise ValueError(f"unknown split '{args.split}'; choose one of {', '.join(SPLIT_NAMES)}")
     if not is_pica_run(args.run_dir):
@@ -74,6 +79,8 @@ def run_pva(args) -> int:
         raise ValueError(f"unknown split '{args.split}'; choose one of {', '.join(PVA_SPLITS)}")
     if args.views < 1:
         raise ValueError(f"--views must be >= 1, got {args.views}")
+    if args.samples is not None and args.samples < 1:
+        raise ValueError(f"--samples must be >= 1, got {args.samples}")
     out = Path(args.out)
     for path in (out, per_image_path(out)):
         check_existing_metrics(path)
@@ -81,11 +88,13 @@ def run_pva(args) -> int:
     if args.views > pool:
         raise ValueError(f"--views {args.views}: the run's conditioning pool has {pool} cameras")
     pica_mi.set_variant(args.variant)
-    method = open_run(args.run_dir, corpus_dir=args.corpus, progress=not args.quiet)
+    method = open_run(args.run_dir, corpus_dir=args.corpus, progress=not args.quiet,
+                      n_samples=args.samples)
     grid = out.with_name(f"{out.stem}_{args.split}_grid.png")
     summary, per_image = evaluate(method, args.split, args.views, args.max_images,
                                   grid_path=grid, progress=not args.quiet,
                                   lpips=None if args.lpips == "none" else args.lpips)
+    summary["samples_per_ray"] = method.cfg.volume.n_samples
     write_metrics_json(out, {args.split: summary}, {args.split: per_image})
     lp = f", LPIPS ({args.lpips}) {summary['lpips']:.4f}" if "lpips" in summary else ""
     print(f"{args.split} ({args.views} views): MSE {summary['mse']:.2f}, PSNR "

@@ -62,6 +62,10 @@ def add_parser(sub) -> None:
     pva.add_argument("--hidden", type=int, nargs="+", default=None, metavar="WIDTH",
                      help="hidden layer widths of the radiance network N (and of cNeRF's); "
                           "default 16 16 for small")
+    pva.add_argument("--frequencies", type=int, default=None, metavar="L",
+                     help="l, the frequencies of the positional encoding phi(X) (2^0 .. 2^(l-1) "
+                          "pi over the volume cube), for PVA's and cNeRF's networks alike "
+                          "(default 4 for small, 10 for paper)")
     pva.add_argument("--cf-residual", default=None, choices=["on", "off"],
                      help="N_cf adds its camera-dependent correction to each view's feature "
                           "and starts at zero (default: on for small, off for paper)")
@@ -237,6 +241,10 @@ def _pva_method(args, out):
                 cfg.field.hidden = cfg.cnerf.hidden = tuple(args.hidden)
                 if max(cfg.field.skips + cfg.cnerf.skips, default=0) >= len(args.hidden):
                     cfg.field.skips = cfg.cnerf.skips = ()
+            if args.frequencies is not None:
+                if args.frequencies < 1:
+                    raise ValueError(f"--frequencies must be >= 1, got {args.frequencies}")
+                cfg.field.n_frequencies = cfg.cnerf.n_frequencies = args.frequencies
             if args.cf_residual is not None:
                 cfg.field.cf_residual = args.cf_residual == "on"
             if args.cf_depth is not None:

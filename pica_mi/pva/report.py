@@ -111,7 +111,7 @@ def paired_comparison(a: list[dict], b: list[dict], key: str = "mse", n_boot: in
 
 
 def _evaluation(method, run_dir, n_views: int, max_images, lpips, grid, progress: bool,
-                reuse: bool) -> dict:
+                reuse: bool, samples_suffix: str = "") -> dict:
     """The unseen-identities summary of ``method`` at ``n_views`` (its grid written to
     ``grid``) with its per-image records under ``per_image``, kept in ``RUN/evaluations/``
     per checkpoint step for later reports."""
@@ -120,7 +120,7 @@ def _evaluation(method, run_dir, n_views: int, max_images, lpips, grid, progress
     step = getattr(method, "checkpoint_step", None)
     folder = Path(run_dir) / "evaluations"
     key = (f"unseen-identities_{n_views}views_{max_images or 'all'}images_"
-           f"{lpips or 'nolpips'}_step{step}")
+           f"{lpips or 'nolpips'}{samples_suffix}_step{step}")
     cached, cached_grid = folder / f"{key}.json", folder / f"{key}_grid.png"
     if reuse and step is not None and cached.exists() and (grid is None or cached_grid.exists()):
         try:
@@ -150,16 +150,24 @@ def _evaluation(method, run_dir, n_views: int, max_images, lpips, grid, progress
 
 def pva_report(runs: dict, out, views=(1, 2, 3, 4), table_views: int = 2,
                max_images: int | None = None, lpips: str | None = "alex",
-               corpus_dir=None, progress: bool = True, reuse: bool = False) -> dict:
-    """``runs``: label -> run folder. Returns (and writes) the report's data."""
-    from pica_mi.pva.run import open_run
+               corpus_dir=None, progress: bool = True, reuse: bool = False,
+               n_samples: int | dict | None = None) -> dict:
+    """``runs``: label -> run folder; ``n_samples`` (one count, or label -> count) renders
+    runs with that many samples per ray instead of their training n_s. Returns (and writes)
+    the report's data."""
+    from pica_mi.pva.run import open_run, read_run_info
 
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     table, ablation, meta, images = {}, {}, {}, {}
     for label, run_dir in runs.items():
-        method = open_run(run_dir, corpus_dir=corpus_dir, progress=False)
+        trained_samples = read_run_info(run_dir)[1].volume.n_samples
+        ns = n_samples.get(label) if isinstance(n_samples, dict) else n_samples
+        method = open_run(run_dir, corpus_dir=corpus_dir, progress=False, n_samples=ns)
         cfg = method.cfg
+        # evaluations at the training n_s keep their old cache names
+        suffix = "" if cfg.volume.n_samples == trained_samples else \
+            f"_{cfg.volume.n_samples}samples"
         fixed = cfg.model == "pva" and cfg.field.aggregation == "concat"
         counts = [cfg.field.n_views] if fixed else list(views)
         if table_views not in counts and not fixed:
@@ -172,12 +180,14 @@ def pva_report(runs: dict, out, views=(1, 2, 3, 4), table_views: int = 2,
                        "config": cfg.name, "network": network(method),
                        "resolution": f"{W}x{H}",
                        "samples_per_ray": cfg.volume.n_samples,
+                       "trained_samples_per_ray": trained_samples,
                        "checkpoint_step": getattr(method, "checkpoint_step", None),
                        **training_summary(run_dir)}
         ablation[label], images[label] = {}, {}
         for n in counts:
             grid = out / f"{label}_{n}views_grid.png" if n == table_views else None
-            summary = _evaluation(method, run_dir, n, max_images, lpips, grid, progress, reuse)
+            summary = _evaluation(method, run_dir, n, max_images, lpips, grid, progress, reuse,
+                                  suffix)
             images[label][n] = summary.pop("per_image")
             ablation[label][n] = summary
             if n == table_views or fixed:
@@ -215,13 +225,26 @@ def _fmt(v, digits=2) -> str:
     return f"{v:.{digits}f}"
 
 
+def _method_label(m: dict, name_samples: bool) -> str:
+    """The run's method, with its samples per ray where they differ between runs or from
+    the n_s it was trained with."""
+    n = m.get("samples_per_ray")
+    trained = m.get("trained_samples_per_ray", n)
+    if not name_samples and n == trained:
+        return m["method"]
+    return m["method"] + f", {n} samples per ray" + \
+        (f" (trained with {trained})" if n != trained else "")
+
+
 def _markdown(data: dict) -> str:
     meta, table = data["runs"], data["table"]
     lines = [f"# PVA on unseen identities ({data['table_views']} conditioning views)", ""]
     first = next(iter(meta.values()), {})
-    lines.append(f"Resolution {first.get('resolution')}, {first.get('samples_per_ray')} samples "
-                 "per ray; MSE on 0-255 images (whole image; 'face': over the head mask), PSNR "
-                 "in dB, SSIM, LPIPS.")
+    counts = {m.get("samples_per_ray") for m in meta.values()}
+    per_ray = f"{first.get('samples_per_ray')} samples per ray" if len(counts) == 1 else \
+        "samples per ray as named"
+    lines.append(f"Resolution {first.get('resolution')}, {per_ray}; MSE on 0-255 images (whole "
+                 "image; 'face': over the head mask), PSNR in dB, SSIM, LPIPS.")
     several = len({row.get("cnerf_reference") for row in table.values()} - {None}) > 1
     if several:
         lines.append("Each run's MSE / cNeRF is against the cNeRF trained on the same people "
@@ -236,7 +259,7 @@ def _markdown(data: dict) -> str:
         if several and row.get("cnerf_reference"):
             ratio += f" (`{row['cnerf_reference']}`)"
         people = len(m["trained_on"]) if m.get("trained_on") is not None else "-"
-        lines.append(f"| {m['method']} (`{label}`) | {_fmt(row['mse'])} | {_fmt(row['psnr'])} | "
+        lines.append(f"| {_method_label(m, len(counts) > 1)} (`{label}`) | {_fmt(row['mse'])} | {_fmt(row['psnr'])} | "
                      f"{_fmt(row['ssim'], 4)} | {_fmt(row.get('lpips'), 4)} | {ratio} | "
                      f"{_fmt(row.get('mse_face'))} | {_fmt(row.get('mse_face_vs_cnerf'), 3)} | "
                      f"{row['n_images']} | {people} | {m.get('network', '-')} | {train} |")

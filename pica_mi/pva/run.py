@@ -69,9 +69,16 @@ def read_run_info(run_dir) -> tuple[dict, PVARunConfig]:
 
 
 def open_run(run_dir, corpus_dir=None, load_weights: bool = True,
-             progress: bool = True) -> PVAMethod:
+             progress: bool = True, n_samples: int | None = None) -> PVAMethod:
+    """The run's method with its newest good weights; ``n_samples`` renders with that many
+    samples per ray instead of the n_s it was trained with (the march's quadrature is
+    refined, the field is the same)."""
     run_dir = Path(run_dir)
     info, cfg = read_run_info(run_dir)
+    if n_samples is not None:
+        if n_samples < 1:
+            raise ValueError(f"samples per ray must be >= 1, got {n_samples}")
+        cfg.volume.n_samples = int(n_samples)
     corpus = corpus_dir or info.get("corpus")
     if not isinstance(corpus, str):
         raise ValueError(f"{run_dir / RUN_FILE}: no 'corpus' path (give --corpus)")

@@ -160,7 +160,8 @@ def test_fit_eval_render_report_from_the_command_line(tiny_corpus, tiny_runs, tm
                  "--samples", "8", "--ray-grid", "4", "--batch", "2", "--views", "1", "2",
                  "--conditioning-pool", "3", "--heldout-cameras", "2",
                  "--heldout-identities", "1", "--checkpoint-every", "2", "--image-skip", "off",
-                 "--hidden", "8", "--cf-residual", "off", "--quiet"]) == 0
+                 "--hidden", "8", "--cf-residual", "off", "--frequencies", "3",
+                 "--quiet"]) == 0
     lines = (run / "metrics.jsonl").read_text().splitlines()
     assert json.loads(lines[-1])["step"] == 3
     assert sorted(p.name for p in (run / "checkpoints").glob("*.pt"))[-1] == "step_00000003.pt"
@@ -169,6 +170,7 @@ def test_fit_eval_render_report_from_the_command_line(tiny_corpus, tiny_runs, tm
     assert info["config"]["features"]["image_skip"] is False
     assert info["config"]["field"]["hidden"] == [8] == info["config"]["cnerf"]["hidden"]
     assert info["config"]["field"]["cf_residual"] is False
+    assert info["config"]["field"]["n_frequencies"] == 3 == info["config"]["cnerf"]["n_frequencies"]
     from pica_mi.pva.config import run_config
     assert run_config("small").features["image_skip"] is True
 
@@ -280,6 +282,11 @@ def test_fit_eval_render_report_from_the_command_line(tiny_corpus, tiny_runs, tm
      "splits.json: missing"),
     (["fit", "pva", "--corpus", "{corpus}", "--out", "{tmp}/r", "--train-on-rest"],
      "--train-on-rest needs --splits-from"),
+    (["fit", "pva", "--corpus", "{corpus}", "--out", "{tmp}/r", "--frequencies", "0"],
+     "--frequencies must be >= 1"),
+    (["eval", "{pva}", "--split", "unseen-identities", "--samples", "0", "--out",
+      "{tmp}/m.json"], "--samples must be >= 1"),
+    (["report", "pva", "a={pva}@x", "--out", "{tmp}/o"], "samples per ray after '@'"),
     (["eval", "{pva}", "--split", "bogus", "--out", "{tmp}/m.json"], "unknown split 'bogus'"),
     (["eval", "{pva}", "--split", "unseen-identities", "--views", "9", "--out", "{tmp}/m.json",
       "--lpips", "none"], "conditioning pool has 3 cameras"),
@@ -300,6 +307,41 @@ def test_bad_input_gives_one_error_line(tiny_corpus, tiny_runs, tmp_path, capsys
     assert main(argv) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and err[0].startswith("pica-mi: error:") and message in err[0], err
+
+
+def test_more_samples_per_ray_at_evaluation(tiny_corpus, tiny_runs, tmp_path):
+    """``eval --samples`` and ``report pva LABEL=RUN@N`` render a run with another n_s than it
+    was trained with; the report names it and caches it apart."""
+    from pica_mi.cli.main import main
+    from pica_mi.pva.run import open_run
+
+    method = open_run(tiny_runs["pva"], progress=False, n_samples=32)
+    assert method.cfg.volume.n_samples == 32 and method.renderer.volume.n_samples == 32
+    assert open_run(tiny_runs["pva"], progress=False).cfg.volume.n_samples == 8
+    with pytest.raises(ValueError, match="samples per ray must be >= 1"):
+        open_run(tiny_runs["pva"], progress=False, n_samples=0)
+
+    out = tmp_path / "m32.json"
+    assert main(["eval", str(tiny_runs["pva"]), "--split", "unseen-identities", "--views", "2",
+                 "--samples", "32", "--out", str(out), "--lpips", "none", "--quiet"]) == 0
+    m32 = json.loads(out.read_text())["unseen-identities"]
+    assert m32["samples_per_ray"] == 32
+
+    rep = tmp_path / "report"
+    assert main(["report", "pva", f"pva={tiny_runs['pva']}", f"pva32={tiny_runs['pva']}@32",
+                 f"cnerf={tiny_runs['cnerf']}", "--out", str(rep), "--views", "2",
+                 "--lpips", "none", "--reuse", "--quiet"]) == 0
+    data = json.loads((rep / "report.json").read_text())
+    assert data["runs"]["pva32"]["samples_per_ray"] == 32
+    assert data["runs"]["pva32"]["trained_samples_per_ray"] == 8
+    assert data["runs"]["pva"]["samples_per_ray"] == 8
+    assert data["table"]["pva32"]["mse"] == pytest.approx(m32["mse"], abs=0.006)  # 2 decimals
+    assert data["table"]["pva32"]["mse"] != data["table"]["pva"]["mse"]
+    text = (rep / "report.md").read_text()
+    assert "32 samples per ray (trained with 8) (`pva32`)" in text
+    assert "samples per ray as named" in text
+    keys = sorted(f.name for f in (tiny_runs["pva"] / "evaluations").glob("*2views*.json"))
+    assert any("_32samples_" in k for k in keys) and any("_32samples_" not in k for k in keys)
 
 
 def test_training_time_leaves_out_the_pause_before_a_resume(tmp_path):
