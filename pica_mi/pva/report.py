@@ -70,8 +70,10 @@ def network(method) -> str:
 def cnerf_references(meta: dict) -> dict:
     """label -> the label of the cNeRF run its ``MSE / cNeRF`` is taken against: the first
     cNeRF trained on the same people of the same corpus (``meta[label]["corpus"]`` and
-    ``["trained_on"]``, a list of identities), else the first cNeRF of the report; runs
-    are left out when the report has no cNeRF."""
+    ``["trained_on"]``, a list of identities) with the same radiance-network settings
+    (``["frequencies"]``, ``["hidden"]``, ``["samples_per_ray"]``, where recorded), else the
+    first on the same people, else the first cNeRF of the report; runs are left out when the
+    report has no cNeRF."""
     cnerfs = [lab for lab, m in meta.items() if m["model"] == "cnerf"]
     if not cnerfs:
         return {}
@@ -79,7 +81,13 @@ def cnerf_references(meta: dict) -> dict:
     def people(lab):
         return meta[lab].get("corpus"), tuple(sorted(meta[lab].get("trained_on") or ()))
 
-    return {lab: next((c for c in cnerfs if people(c) == people(lab)), cnerfs[0])
+    def settings(lab):
+        m = meta[lab]
+        return people(lab), m.get("frequencies"), tuple(m.get("hidden") or ()), \
+            m.get("samples_per_ray")
+
+    return {lab: next((c for c in cnerfs if settings(c) == settings(lab)),
+                      next((c for c in cnerfs if people(c) == people(lab)), cnerfs[0]))
             for lab in meta}
 
 
@@ -173,11 +181,13 @@ def pva_report(runs: dict, out, views=(1, 2, 3, 4), table_views: int = 2,
         if table_views not in counts and not fixed:
             counts = sorted(set(counts) | {table_views})
         W, H = method.data.size
+        net_cfg = cfg.cnerf if cfg.model == "cnerf" else cfg.field
         meta[label] = {"run": str(run_dir), "method": describe(method), "model": cfg.model,
                        "corpus": str(method.data.root),
                        "trained_on": list(method.data.splits.train_identities),
                        "aggregation": cfg.field.aggregation if cfg.model == "pva" else None,
                        "config": cfg.name, "network": network(method),
+                       "frequencies": net_cfg.n_frequencies, "hidden": list(net_cfg.hidden),
                        "resolution": f"{W}x{H}",
                        "samples_per_ray": cfg.volume.n_samples,
                        "trained_samples_per_ray": trained_samples,

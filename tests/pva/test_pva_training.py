@@ -390,6 +390,19 @@ def test_each_run_is_compared_with_the_cnerf_trained_on_the_same_people():
                                       "pva_many": "cnerf_many", "cnerf_many": "cnerf_many",
                                       "other": "cnerf"}  # no match: the first cNeRF
     assert cnerf_references({"pva": meta["pva"]}) == {}
+    # the same people: the cNeRF with the same encoding, widths and samples per ray first
+    net = {"model": "pva", "corpus": "c54", "trained_on": many}
+    tuned = {"pva_l8": {**net, "frequencies": 8, "hidden": [32, 32], "samples_per_ray": 64},
+             "cnerf_l4": {**net, "model": "cnerf", "frequencies": 4, "hidden": [32, 32],
+                          "samples_per_ray": 64},
+             "cnerf_l8": {**net, "model": "cnerf", "frequencies": 8, "hidden": [32, 32],
+                          "samples_per_ray": 64},
+             "pva_l4": {**net, "frequencies": 4, "hidden": [32, 32], "samples_per_ray": 64},
+             "pva_l4_128": {**net, "frequencies": 4, "hidden": [32, 32],
+                            "samples_per_ray": 128}}
+    refs = cnerf_references(tuned)
+    assert refs["pva_l8"] == "cnerf_l8" and refs["pva_l4"] == "cnerf_l4"
+    assert refs["pva_l4_128"] == "cnerf_l4"  # no exact match: the first on the same people
 
     from pica_mi.pva.report import _markdown
 
