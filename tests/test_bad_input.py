@@ -620,7 +620,7 @@ def test_synth_into_a_non_empty_folder_keeps_it(tmp_path, capsys):
     before = snapshot(out)
     assert_cli_error(cli(capsys, "synth", "--out", out, "--cameras", "1", "--size", "8",
                          "--spp", "1", "--frames", "1", "--quiet"), out,
-                     "output folder is not empty (use --overwrite)")
+                     "output folder is not empty (use --resume to continue it")
     assert snapshot(out) == before and not stray_files(tmp_path)
     assert sorted(p.name for p in out.iterdir()) == ["KRT", "images"]
 

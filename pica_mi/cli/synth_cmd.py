@@ -28,6 +28,13 @@ def add_parser(sub) -> None:
                    help="per-person hair shells over the scalp: bobs, side volume, buns "
                         "(default: off)")
     p.add_argument("--seed", type=int, default=None)
+    p.add_argument("--jobs", type=int, default=1,
+                   help="people rendered at once, each in a process of its own (a corpus "
+                        "only; the same images as one job; default 1)")
+    p.add_argument("--resume", action="store_true",
+                   help="continue an interrupted synth into its folder: the people already "
+                        "complete are kept, the rest rendered (also extends a corpus to more "
+                        "--identities with the same settings)")
     p.add_argument("--overwrite", action="store_true", help="allow a non-empty output folder")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(run=run)
@@ -41,8 +48,11 @@ def run(args) -> int:
     from pica_mi.synth.presets import preset
 
     out = Path(args.out)
-    if out.exists() and any(out.iterdir()) and not args.overwrite:
-        raise ValueError(f"{out}: output folder is not empty (use --overwrite)")
+    if args.jobs < 1:
+        raise ValueError(f"--jobs must be >= 1, got {args.jobs}")
+    if out.exists() and any(out.iterdir()) and not (args.overwrite or args.resume):
+        raise ValueError(f"{out}: output folder is not empty (use --resume to continue it, "
+                         "--overwrite to render over it)")
     cfg = preset(args.preset, head=args.head, n_cameras=args.n_cameras, width=args.size,
                  height=args.size, spp=args.spp, n_identities=args.n_identities,
                  frames_per_segment=args.frames_per_segment, seed=args.seed,
@@ -50,7 +60,7 @@ def run(args) -> int:
                  hair_volume=None if args.hair_volume is None else args.hair_volume == "on")
     pica_mi.set_variant(args.variant)
     t0 = time.time()
-    synthesize(cfg, out, progress=not args.quiet)
+    synthesize(cfg, out, progress=not args.quiet, jobs=args.jobs, resume=args.resume)
     print(f"wrote {out} ({cfg.preset}: {cfg.n_identities} identit"
           f"{'y' if cfg.n_identities == 1 else 'ies'}, {cfg.n_cameras} cameras, "
           f"{cfg.width}x{cfg.height}) in {time.time() - t0:.1f} s")

@@ -125,31 +125,135 @@ class CaptureStage:
         return img[..., :3], img[..., 3]
 
 
-def synthesize(cfg: SynthConfig, out: str | Path, progress: bool = True) -> Path:
-    """Render the capture (or, with several identities, the corpus) described by ``cfg``."""
-    from pica_mi.head import coarse_mesh, load_head
+def synthesize(cfg: SynthConfig, out: str | Path, progress: bool = True, jobs: int = 1,
+               resume: bool = False) -> Path:
+    """Render the capture (or, with several identities, the corpus) described by ``cfg``.
 
+    ``jobs`` > 1 renders that many people at once, each in a process of its own (a corpus
+    only); the images are the same as with one job. ``resume`` keeps the people of an
+    interrupted run of the same configuration that are complete (their ``manifest.json``
+    written last) and renders the rest; a person found half-written is rendered over."""
     out = Path(out)
     if cfg.n_cameras < 1 or cfg.width < 8 or cfg.height < 8 or cfg.spp < 1:
         raise ValueError("synth needs at least 1 camera, 8x8 pixels and 1 sample per pixel")
     if cfg.n_identities < 1 or cfg.frames_per_segment < 1 or not cfg.segments:
         raise ValueError("synth needs at least one identity, one segment and one frame")
+    if jobs < 1:
+        raise ValueError(f"synth needs at least 1 job, got {jobs}")
     t0 = time.time()
+    if cfg.n_identities == 1:
+        if not (resume and _complete(out, cfg)):
+            head, coarse = _load_heads(cfg)
+            _synthesize_identity(cfg, head, coarse, 0, out, progress)
+        return out
+    out.mkdir(parents=True, exist_ok=True)
+    names = [f"identity{k:03d}" for k in range(cfg.n_identities)]
+    todo = [k for k, name in enumerate(names) if not (resume and _complete(out / name, cfg))]
+    if jobs == 1 or len(todo) <= 1:
+        head, coarse = (_load_heads(cfg) if todo else (None, None))
+        bar = tqdm(total=len(names), initial=len(names) - len(todo), disable=not progress,
+                   unit="person", desc=f"synth {out.name}") if len(todo) > 1 else None
+        for k in todo:
+            _synthesize_identity(cfg, head, coarse, k, out / names[k],
+                                 progress and bar is None)
+            if bar is not None:
+                bar.update(1)
+        if bar is not None:
+            bar.close()
+    else:
+        _synthesize_in_parallel(cfg, out, names, todo, jobs, progress)
+    _write_json(out / "corpus.json", {
+        "format": "pica-mi corpus", "version": 1, "identities": names,
+        "config": cfg.to_json(), "seconds": round(time.time() - t0, 1)})
+    return out
+
+
+def _load_heads(cfg: SynthConfig):
+    from pica_mi.head import coarse_mesh, load_head
+
     head = load_head(cfg.head)
     coarse, _ = coarse_mesh(head, target_vertices=cfg.coarse_vertices)
-    if cfg.n_identities == 1:
-        _synthesize_identity(cfg, head, coarse, 0, out, progress)
-    else:
-        out.mkdir(parents=True, exist_ok=True)
-        names = []
-        for k in range(cfg.n_identities):
-            name = f"identity{k:03d}"
-            _synthesize_identity(cfg, head, coarse, k, out / name, progress)
-            names.append(name)
-        _write_json(out / "corpus.json", {
-            "format": "pica-mi corpus", "version": 1, "identities": names,
-            "config": cfg.to_json(), "seconds": round(time.time() - t0, 1)})
-    return out
+    return head, coarse
+
+
+def _complete(capture_dir: Path, cfg: SynthConfig) -> bool:
+    """Whether ``capture_dir`` holds a finished person of ``cfg``. The number of people may
+    differ (person k is the same in a corpus of any size, so a corpus can be extended); any
+    other setting that differs is an error, as resuming must not mix two corpora."""
+    written = _written_config(capture_dir)
+    if written is None:
+        return False
+    wanted = json.loads(json.dumps(cfg.to_json()))  # tuples as lists, as written
+    changed = sorted(k for k in set(written) | set(wanted)
+                     if k != "n_identities" and written.get(k) != wanted.get(k))
+    if changed:
+        raise ValueError(f"{capture_dir}: rendered with other synth settings "
+                         f"({', '.join(changed[:4])} differ); resume with the same settings "
+                         "or choose another --out")
+    return True
+
+
+def _written_config(capture_dir: Path) -> dict | None:
+    """The configuration in a person's ``manifest.json``, written when the person is finished
+    (until then the file holds only the image sizes); None while unfinished."""
+    try:
+        written = json.loads((capture_dir / "manifest.json").read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError):
+        return None
+    config = written.get("config") if isinstance(written, dict) else None
+    return config if isinstance(config, dict) and "frames" in written else None
+
+
+_WORKER: dict = {}
+
+
+def _worker_start(cfg_json: dict, variant: str, threads: int) -> None:
+    import drjit as dr
+
+    import pica_mi
+    from pica_mi.synth.presets import SynthConfig as _Config
+
+    pica_mi.set_variant(variant)
+    dr.set_thread_count(threads)
+    cfg = _Config.from_json(cfg_json)
+    _WORKER.update(cfg=cfg, heads=_load_heads(cfg))
+
+
+def _worker_identity(k: int, path: str) -> float:
+    cfg = _WORKER["cfg"]
+    head, coarse = _WORKER["heads"]
+    t = time.time()
+    _synthesize_identity(cfg, head, coarse, k, Path(path), False)
+    return time.time() - t
+
+
+def _synthesize_in_parallel(cfg: SynthConfig, out: Path, names: list, todo: list, jobs: int,
+                            progress: bool) -> None:
+    """Each of ``jobs`` processes renders whole people; Dr.Jit's threads are shared out."""
+    import multiprocessing
+    import os
+    from concurrent.futures import ProcessPoolExecutor, as_completed
+
+    import mitsuba as mi
+
+    jobs = min(jobs, len(todo))
+    threads = max(1, (os.cpu_count() or 1) // jobs)
+    ctx = multiprocessing.get_context("spawn")  # Dr.Jit's thread pool does not survive fork
+    bar = tqdm(total=len(names), initial=len(names) - len(todo), disable=not progress,
+               unit="person", desc=f"synth {out.name} ({jobs} jobs)")
+    with ProcessPoolExecutor(jobs, mp_context=ctx, initializer=_worker_start,
+                             initargs=(cfg.to_json(), mi.variant(), threads)) as pool:
+        futures = [pool.submit(_worker_identity, k, str(out / names[k])) for k in todo]
+        try:
+            for f in as_completed(futures):
+                f.result()
+                bar.update(1)
+        except BaseException:
+            for f in futures:
+                f.cancel()
+            raise
+        finally:
+            bar.close()
 
 
 def _write_json(path: Path, data: dict) -> None:

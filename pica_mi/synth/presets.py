@@ -1,7 +1,7 @@
 """Synthetic capture presets: what is captured (identities, expression segments, cameras)."""
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, fields
 
 #: Expression segments of a capture script, named like Multiface's: segment -> peak weights.
 PICA_SEGMENTS: dict[str, dict[str, float]] = {
@@ -44,6 +44,10 @@ class SynthConfig:
 
     def to_json(self) -> dict:
         return asdict(self)
+
+    @classmethod
+    def from_json(cls, data: dict) -> SynthConfig:
+        return cls(**{f.name: data[f.name] for f in fields(cls) if f.name in data})
 
 
 def preset(name: str, **overrides) -> SynthConfig:

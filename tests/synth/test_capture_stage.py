@@ -208,3 +208,72 @@ def test_synth_cli_hair_volume_switch(tmp_path, capsys, variant_name):
     grown = (masks["on"] > 0.5) & ~(masks["off"] > 0.5)
     shrunk = ~(masks["on"] > 0.5) & (masks["off"] > 0.5)
     assert grown.sum() > 10 and shrunk.sum() <= 2
+
+
+def _tiny_corpus(n: int, **kw):
+    from pica_mi.synth.presets import preset
+
+    small = dict(n_cameras=2, width=24, height=24, spp=1, albedo_size=64, unwrap_size=64,
+                 coarse_vertices=500, segments={"E001_neutral": {}})
+    small.update(kw)
+    return preset("pva", n_identities=n, **small)
+
+
+def _images(root):
+    return {p.relative_to(root).as_posix(): p.read_bytes()
+            for p in sorted(root.rglob("*.png"))}
+
+
+def test_parallel_jobs_and_resume_give_the_same_corpus(tmp_path, variant_name):
+    """Two jobs render the same images as one; an interrupted corpus resumed (a finished
+    person kept as it is, a half-written one rendered over, a missing one added) ends as
+    the corpus rendered in one go; extending it to more people keeps the first ones."""
+    from pica_mi.synth.capture_stage import synthesize
+
+    one = synthesize(_tiny_corpus(3), tmp_path / "one", progress=False)
+    two = synthesize(_tiny_corpus(3), tmp_path / "two", progress=False, jobs=2)
+    reference = _images(one)
+    assert len(reference) == 3 * 7  # per person: 2 images, masks, backgrounds; a texture
+    assert _images(two) == reference
+    assert json.loads((two / "corpus.json").read_text())["identities"] == [
+        "identity000", "identity001", "identity002"]
+
+    # interrupted: person 0 finished, person 1 half-written (manifest without its ground
+    # truth, one image lost), person 2 never started, no corpus.json
+    cut = tmp_path / "cut"
+    synthesize(_tiny_corpus(2), cut, progress=False)
+    (cut / "corpus.json").unlink()
+    half = cut / "identity001"
+    manifest = json.loads((half / "manifest.json").read_text())
+    (half / "manifest.json").write_text(json.dumps({"image_sizes": manifest["image_sizes"]}))
+    lost = sorted((half / "images").rglob("*.png"))[0]
+    lost.unlink()
+    kept = cut / "identity000" / "manifest.json"
+    kept_time = kept.stat().st_mtime_ns
+    synthesize(_tiny_corpus(3), cut, progress=False, resume=True)
+    assert kept.stat().st_mtime_ns == kept_time  # the finished person was not rendered again
+    assert lost.exists()
+    assert _images(cut) == reference
+    assert json.loads((cut / "corpus.json").read_text())["identities"] == [
+        "identity000", "identity001", "identity002"]
+    assert "frames" in json.loads((half / "manifest.json").read_text())
+
+
+def test_resume_with_other_settings_is_refused(tmp_path, capsys, variant_name):
+    from pica_mi.cli.main import main
+
+    out = tmp_path / "corpus"
+    args = ["synth", "--preset", "pva", "--out", str(out), "--identities", "2", "--cameras",
+            "1", "--size", "16", "--spp", "1", "--quiet"]
+    assert main(args) == 0
+    capsys.readouterr()
+    before = _images(out)
+    assert main(args[:-1] + ["--size", "24", "--resume", "--quiet"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "rendered with other synth settings" in err[0]
+    assert "height" in err[0] and "width" in err[0]
+    assert _images(out) == before
+    assert main(args + ["--resume"]) == 0  # the same settings: nothing left to render
+    assert _images(out) == before
+    assert main(args + ["--jobs", "0"]) == 2
+    assert "--jobs must be >= 1" in capsys.readouterr().err
