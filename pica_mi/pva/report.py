@@ -10,6 +10,11 @@ run to a report costs only that run's evaluation.
 Differences between methods come with their uncertainty: every pair of runs is compared image
 by image on the same images (:func:`paired_comparison`), with bootstrap 95% intervals of the
 mean MSE difference and of the MSE ratio, and the share of images on which each run wins.
+Those intervals are over images and leave out how much a method moves from one training seed
+to the next; runs of one setting with several ``--seed`` values are grouped, and two groups
+trained with the same seeds are compared seed by seed (:func:`seed_comparisons`), with a
+t interval over the seeds. ``report.json`` keeps each run's per-image MSEs (``per_image``),
+so that later analyses can pair runs across reports.
 """
 from __future__ import annotations
 
@@ -118,6 +123,81 @@ def paired_comparison(a: list[dict], b: list[dict], key: str = "mse", n_boot: in
             "a_better": float((d < 0).mean())}
 
 
+#: what a run's setting is, for grouping runs that differ only in their training seed
+SETTING_KEYS = ("method", "model", "corpus", "trained_on", "network", "frequencies", "hidden",
+                "samples_per_ray", "trained_samples_per_ray", "checkpoint_step")
+
+
+def seed_groups(meta: dict) -> list[list[str]]:
+    """Labels of runs with the same setting (:data:`SETTING_KEYS`) and different recorded
+    ``seed``, in report order; only groups of two or more seeds."""
+    groups: dict = {}
+    for label, m in meta.items():
+        if m.get("seed") is None:
+            continue
+        key = json.dumps([m.get(k) for k in SETTING_KEYS], sort_keys=True, default=str)
+        group = groups.setdefault(key, [])
+        if all(meta[other]["seed"] != m["seed"] for other in group):
+            group.append(label)
+    return [g for g in groups.values() if len(g) >= 2]
+
+
+def _t95(n: int) -> float:
+    from scipy.stats import t
+
+    return float(t.ppf(0.975, n - 1))
+
+
+def seed_comparisons(meta: dict, images: dict, key: str = "mse") -> list[dict]:
+    """Every two seed groups (:func:`seed_groups`) compared on the seeds both were trained
+    with (at least 2), at each view count both evaluated.
+
+    ``images``: label -> views -> per-image records. Per common seed s: ``d_s``, the mean
+    over the shared images of A's ``key`` minus B's, and ``r_s``, the ratio of their means.
+    Returns ``seeds``, ``per_seed_diff``, ``per_seed_ratio``, ``mean_diff`` with
+    ``diff_ci95`` (a t interval over the seeds: the seed-to-seed spread is the noise),
+    ``ratio`` with ``ratio_ci95`` likewise, and ``a_better_seeds`` (seeds with d_s < 0)."""
+    groups = seed_groups(meta)
+    out = []
+    for i, ga in enumerate(groups):
+        for gb in groups[i + 1:]:
+            by_seed_b = {meta[lab]["seed"]: lab for lab in gb}
+            pairs = [(la, by_seed_b[meta[la]["seed"]]) for la in ga
+                     if meta[la]["seed"] in by_seed_b]
+            if len(pairs) < 2:
+                continue
+            views = set.intersection(*(set(images[la]) & set(images[lb]) for la, lb in pairs))
+            for n in sorted(views):
+                diffs, ratios = [], []
+                for la, lb in pairs:
+                    vb = {r["name"]: r.get(key) for r in images[lb][n]}
+                    x = np.array([(r[key], vb[r["name"]]) for r in images[la][n]
+                                  if r.get(key) is not None and vb.get(r["name"]) is not None],
+                                 dtype=np.float64)
+                    if len(x) == 0:
+                        break
+                    diffs.append(float((x[:, 0] - x[:, 1]).mean()))
+                    ratios.append(float(x[:, 0].mean() / max(x[:, 1].mean(), 1e-12)))
+                if len(diffs) < len(pairs):
+                    continue
+                k = len(diffs)
+                half = _t95(k) / np.sqrt(k)
+                d, r = np.array(diffs), np.array(ratios)
+                out.append({
+                    "a": ga[0], "b": gb[0], "a_runs": [la for la, _ in pairs],
+                    "b_runs": [lb for _, lb in pairs], "views": n, "key": key,
+                    "seeds": [meta[la]["seed"] for la, _ in pairs],
+                    "per_seed_diff": diffs, "per_seed_ratio": ratios,
+                    "mean_diff": float(d.mean()),
+                    "diff_ci95": [float(d.mean() - half * d.std(ddof=1)),
+                                  float(d.mean() + half * d.std(ddof=1))],
+                    "ratio": float(r.mean()),
+                    "ratio_ci95": [float(r.mean() - half * r.std(ddof=1)),
+                                   float(r.mean() + half * r.std(ddof=1))],
+                    "a_better_seeds": int((d < 0).sum())})
+    return out
+
+
 def _evaluation(method, run_dir, n_views: int, max_images, lpips, grid, progress: bool,
                 reuse: bool, samples_suffix: str = "") -> dict:
     """The unseen-identities summary of ``method`` at ``n_views`` (its grid written to
@@ -169,7 +249,8 @@ def pva_report(runs: dict, out, views=(1, 2, 3, 4), table_views: int = 2,
     out.mkdir(parents=True, exist_ok=True)
     table, ablation, meta, images = {}, {}, {}, {}
     for label, run_dir in runs.items():
-        trained_samples = read_run_info(run_dir)[1].volume.n_samples
+        info, trained_cfg = read_run_info(run_dir)
+        trained_samples = trained_cfg.volume.n_samples
         ns = n_samples.get(label) if isinstance(n_samples, dict) else n_samples
         method = open_run(run_dir, corpus_dir=corpus_dir, progress=False, n_samples=ns)
         cfg = method.cfg
@@ -192,7 +273,7 @@ def pva_report(runs: dict, out, views=(1, 2, 3, 4), table_views: int = 2,
                        "samples_per_ray": cfg.volume.n_samples,
                        "trained_samples_per_ray": trained_samples,
                        "checkpoint_step": getattr(method, "checkpoint_step", None),
-                       **training_summary(run_dir)}
+                       "seed": info.get("seed"), **training_summary(run_dir)}
         ablation[label], images[label] = {}, {}
         for n in counts:
             grid = out / f"{label}_{n}views_grid.png" if n == table_views else None
@@ -222,7 +303,10 @@ def pva_report(runs: dict, out, views=(1, 2, 3, 4), table_views: int = 2,
     data = {"split": "unseen-identities", "table_views": table_views, "runs": meta,
             "table": table, "views": {lab: {str(k): v for k, v in a.items()}
                                       for lab, a in ablation.items()},
-            "paired": paired}
+            "paired": paired, "seeds": seed_comparisons(meta, images),
+            "per_image": {lab: {str(n): [{k: r.get(k) for k in ("name", "mse", "mse_face")}
+                                         for r in recs] for n, recs in per.items()}
+                          for lab, per in images.items()}}
     atomic_write_text(out / "report.json", json.dumps(data, indent=1, default=float))
     atomic_write_text(out / "report.md", _markdown(data))
     _plot_views(ablation, meta, out / "views.png")
@@ -305,6 +389,25 @@ def _markdown(data: dict) -> str:
             lines.append(f"| `{p['a']}` | `{p['b']}` | {p['views']} | {p['mean_diff']:+.2f} | "
                          f"[{lo:+.2f}, {hi:+.2f}] | {p['ratio']:.3f} | [{rlo:.3f}, {rhi:.3f}] | "
                          f"{100 * p['a_better']:.0f}% of {p['n']} |")
+    seeds = [c for c in data.get("seeds", []) if c["key"] == "mse"]
+    if seeds:
+        lines += ["", "## Across training seeds", "",
+                  "Runs of one setting trained with different seeds, A's against B's of the "
+                  "same seed: each seed's mean MSE difference on the same images, their mean "
+                  "with a t 95% interval over the seeds (the seed-to-seed spread as the "
+                  "noise), the mean of the per-seed MSE ratios likewise, and the seeds on "
+                  "which A is lower.", "",
+                  "| A | B | views | seeds | A - B per seed | mean A - B | 95% interval | "
+                  "A / B | 95% interval | A lower |", "|---|---|---|---|---|---|---|---|---|---|"]
+        for c in seeds:
+            lo, hi = c["diff_ci95"]
+            rlo, rhi = c["ratio_ci95"]
+            per = ", ".join(f"{v:+.2f}" for v in c["per_seed_diff"])
+            lines.append(f"| {', '.join(f'`{x}`' for x in c['a_runs'])} | "
+                         f"{', '.join(f'`{x}`' for x in c['b_runs'])} | {c['views']} | "
+                         f"{', '.join(str(v) for v in c['seeds'])} | {per} | "
+                         f"{c['mean_diff']:+.2f} | [{lo:+.2f}, {hi:+.2f}] | {c['ratio']:.3f} | "
+                         f"[{rlo:.3f}, {rhi:.3f}] | {c['a_better_seeds']} of {len(c['seeds'])} |")
     return "\n".join(lines) + "\n"
 
 

@@ -259,6 +259,14 @@ def test_fit_eval_render_report_from_the_command_line(tiny_corpus, tiny_runs, tm
     assert p2["ratio"] == pytest.approx(data["table"]["pva"]["mse_vs_cnerf"], rel=1e-6)
     assert p2["diff_ci95"][0] <= p2["mean_diff"] <= p2["diff_ci95"][1]
     assert "Paired comparison" in text and "per_image" not in data["table"]["pva"]
+    # the per-image MSEs are kept, one record per image, averaging to the table's MSE
+    kept = data["per_image"]["pva"]["2"]
+    assert len(kept) == data["table"]["pva"]["n_images"] and set(kept[0]) == {"name", "mse",
+                                                                             "mse_face"}
+    assert np.mean([r["mse"] for r in kept]) == pytest.approx(data["table"]["pva"]["mse"])
+    assert data["runs"]["pva"]["seed"] == json.loads(
+        (tiny_runs["pva"] / "pva.json").read_text())["seed"]
+    assert data["seeds"] == [] and "Across training seeds" not in text  # one seed per method
     assert "## Where the error is" in text
     assert data["table"]["pva"]["cnerf_reference"] == "cnerf"
     assert data["runs"]["pva"]["trained_on"] == data["runs"]["cnerf"]["trained_on"]
@@ -375,6 +383,59 @@ def test_paired_comparison_matches_images_by_name():
     c2 = paired_comparison(a2, b)
     assert c2["a_better"] == 0.5 and c2["diff_ci95"][0] < 0.0 < c2["diff_ci95"][1]
     assert paired_comparison(a[:1], b) is None
+
+
+def test_runs_of_several_seeds_are_compared_seed_by_seed():
+    """Runs that differ only in their seed form a group; two groups are compared on their
+    common seeds with a t interval over the seeds, not over the images."""
+    from scipy.stats import t
+
+    from pica_mi.pva.report import _markdown, seed_comparisons, seed_groups
+
+    base = {"model": "pva", "corpus": "c54", "trained_on": ["a", "b"], "network": "32-32-4",
+            "frequencies": 4, "hidden": [32, 32], "samples_per_ray": 64,
+            "trained_samples_per_ray": 64, "checkpoint_step": 6000}
+    meta = {"cs0": {**base, "method": "cs", "seed": 0}, "mean0": {**base, "method": "mean", "seed": 0},
+            "cs1": {**base, "method": "cs", "seed": 1}, "mean1": {**base, "method": "mean", "seed": 1},
+            "cs2": {**base, "method": "cs", "seed": 2}, "mean2": {**base, "method": "mean", "seed": 2},
+            "cs2_again": {**base, "method": "cs", "seed": 2},     # a repeat of one seed
+            "cs_l8": {**base, "method": "cs", "seed": 1, "frequencies": 8},  # another setting
+            "cnerf0": {**base, "method": "cnerf", "model": "cnerf", "seed": 0},
+            "old": {**base, "method": "mean"}}                     # no seed recorded
+    assert seed_groups(meta) == [["cs0", "cs1", "cs2"], ["mean0", "mean1", "mean2"]]
+
+    gap = {0: -5.0, 1: 1.0, 2: -2.0}       # cs minus mean, per seed
+
+    def records(level):
+        return [{"name": f"img{k}", "mse": level + (k % 3)} for k in range(6)]
+
+    images = {lab: {2: records(100.0 + (gap[m["seed"]] if m["method"] == "cs" else 0.0)),
+                    1: records(90.0)}
+              for lab, m in meta.items() if m.get("seed") is not None}
+    images["mean1"][2] = list(reversed(images["mean1"][2]))   # matched by name, not order
+    comparisons = seed_comparisons(meta, images)
+    assert [c["views"] for c in comparisons] == [1, 2]
+    c = comparisons[1]
+    assert (c["a"], c["b"], c["seeds"]) == ("cs0", "mean0", [0, 1, 2])
+    assert c["a_runs"] == ["cs0", "cs1", "cs2"] and c["b_runs"] == ["mean0", "mean1", "mean2"]
+    assert c["per_seed_diff"] == pytest.approx([-5.0, 1.0, -2.0])
+    d = np.array([-5.0, 1.0, -2.0])
+    half = t.ppf(0.975, 2) * d.std(ddof=1) / np.sqrt(3)
+    assert c["mean_diff"] == pytest.approx(-2.0)
+    assert c["diff_ci95"] == pytest.approx([-2.0 - half, -2.0 + half])
+    assert c["diff_ci95"][0] < 0.0 < c["diff_ci95"][1]  # 2 of 3 seeds are not enough here
+    assert c["a_better_seeds"] == 2
+    assert c["per_seed_ratio"][1] == pytest.approx(102.0 / 101.0)
+    assert comparisons[0]["per_seed_diff"] == pytest.approx([0.0, 0.0, 0.0])
+    # one seed in common is no comparison
+    assert seed_comparisons({k: meta[k] for k in ("cs0", "cs1", "mean0")}, images) == []
+
+    data = {"table_views": 2, "views": {}, "paired": [], "runs": meta, "table": {},
+            "seeds": comparisons}
+    text = _markdown(data)
+    assert "## Across training seeds" in text
+    assert "| `cs0`, `cs1`, `cs2` | `mean0`, `mean1`, `mean2` | 2 | 0, 1, 2 | -5.00, +1.00, " \
+           "-2.00 | -2.00 |" in text and "| 2 of 3 |" in text
 
 
 def test_each_run_is_compared_with_the_cnerf_trained_on_the_same_people():
