@@ -61,7 +61,7 @@ def test_residual_camera_summary_starts_as_mean_pooling():
     cs = PixelAlignedScene(tiny_field_config("camera_summarized", cf_residual=True))
     cs.params = PixelAlignedParams(cs.cfg)
     cs.params.radiance.load_state_dict(mean.params.radiance.state_dict())
-    assert float(cs.params.cf.flat_weights()[:4 * 11].abs().sum()) > 0  # hidden layer: random
+    assert float(cs.params.cf.flat_weights()[:4 * 11].detach().abs().sum()) > 0  # hidden layer: random
     with torch.no_grad():
         cs.features.copy_(mean.features)
         cs.background.copy_(mean.background)
