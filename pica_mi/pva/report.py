@@ -96,6 +96,14 @@ def cnerf_references(meta: dict) -> dict:
             for lab in meta}
 
 
+def _matched(a: list[dict], b: list[dict], key: str) -> np.ndarray:
+    """(n, 2) values of ``key`` of the images both A and B have, matched by ``name``."""
+    vb = {r["name"]: r.get(key) for r in b}
+    return np.array([(r[key], vb[r["name"]]) for r in a
+                     if r.get(key) is not None and vb.get(r["name"]) is not None],
+                    dtype=np.float64).reshape(-1, 2)
+
+
 def paired_comparison(a: list[dict], b: list[dict], key: str = "mse", n_boot: int = 2000,
                       seed: int = 0) -> dict | None:
     """Run A against run B on the images both evaluated (matched by ``name``).
@@ -104,12 +112,9 @@ def paired_comparison(a: list[dict], b: list[dict], key: str = "mse", n_boot: in
     (mean of A - B), ``diff_ci95``, ``ratio`` (mean A / mean B), ``ratio_ci95`` (bootstrap
     over images, the same resamples for both) and ``a_better`` (share of images with A's
     value below B's); None when fewer than 2 images are shared."""
-    vb = {r["name"]: r.get(key) for r in b}
-    pairs = [(r[key], vb[r["name"]]) for r in a
-             if r.get(key) is not None and vb.get(r["name"]) is not None]
-    if len(pairs) < 2:
+    x = _matched(a, b, key)
+    if len(x) < 2:
         return None
-    x = np.array(pairs, dtype=np.float64)
     d = x[:, 0] - x[:, 1]
     rng = np.random.default_rng(seed)
     idx = rng.integers(0, len(x), size=(n_boot, len(x)))
@@ -142,10 +147,13 @@ def seed_groups(meta: dict) -> list[list[str]]:
     return [g for g in groups.values() if len(g) >= 2]
 
 
-def _t95(n: int) -> float:
+def _t_interval(values: list[float]) -> list[float]:
+    """The t 95% interval of the mean of ``values`` (at least 2)."""
     from scipy.stats import t
 
-    return float(t.ppf(0.975, n - 1))
+    v = np.asarray(values, dtype=np.float64)
+    half = float(t.ppf(0.975, len(v) - 1)) * v.std(ddof=1) / np.sqrt(len(v))
+    return [float(v.mean() - half), float(v.mean() + half)]
 
 
 def seed_comparisons(meta: dict, images: dict, key: str = "mse") -> list[dict]:
@@ -170,31 +178,21 @@ def seed_comparisons(meta: dict, images: dict, key: str = "mse") -> list[dict]:
             for n in sorted(views):
                 diffs, ratios = [], []
                 for la, lb in pairs:
-                    vb = {r["name"]: r.get(key) for r in images[lb][n]}
-                    x = np.array([(r[key], vb[r["name"]]) for r in images[la][n]
-                                  if r.get(key) is not None and vb.get(r["name"]) is not None],
-                                 dtype=np.float64)
+                    x = _matched(images[la][n], images[lb][n], key)
                     if len(x) == 0:
                         break
                     diffs.append(float((x[:, 0] - x[:, 1]).mean()))
                     ratios.append(float(x[:, 0].mean() / max(x[:, 1].mean(), 1e-12)))
                 if len(diffs) < len(pairs):
                     continue
-                k = len(diffs)
-                half = _t95(k) / np.sqrt(k)
-                d, r = np.array(diffs), np.array(ratios)
                 out.append({
                     "a": ga[0], "b": gb[0], "a_runs": [la for la, _ in pairs],
                     "b_runs": [lb for _, lb in pairs], "views": n, "key": key,
                     "seeds": [meta[la]["seed"] for la, _ in pairs],
                     "per_seed_diff": diffs, "per_seed_ratio": ratios,
-                    "mean_diff": float(d.mean()),
-                    "diff_ci95": [float(d.mean() - half * d.std(ddof=1)),
-                                  float(d.mean() + half * d.std(ddof=1))],
-                    "ratio": float(r.mean()),
-                    "ratio_ci95": [float(r.mean() - half * r.std(ddof=1)),
-                                   float(r.mean() + half * r.std(ddof=1))],
-                    "a_better_seeds": int((d < 0).sum())})
+                    "mean_diff": float(np.mean(diffs)), "diff_ci95": _t_interval(diffs),
+                    "ratio": float(np.mean(ratios)), "ratio_ci95": _t_interval(ratios),
+                    "a_better_seeds": int((np.array(diffs) < 0).sum())})
     return out
 
 

@@ -219,12 +219,9 @@ def _worker_start(cfg_json: dict, variant: str, threads: int) -> None:
     _WORKER.update(cfg=cfg, heads=_load_heads(cfg))
 
 
-def _worker_identity(k: int, path: str) -> float:
-    cfg = _WORKER["cfg"]
+def _worker_identity(k: int, path: str) -> None:
     head, coarse = _WORKER["heads"]
-    t = time.time()
-    _synthesize_identity(cfg, head, coarse, k, Path(path), False)
-    return time.time() - t
+    _synthesize_identity(_WORKER["cfg"], head, coarse, k, Path(path), False)
 
 
 def _synthesize_in_parallel(cfg: SynthConfig, out: Path, names: list, todo: list, jobs: int,
