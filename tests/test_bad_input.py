@@ -20,7 +20,7 @@ import pytest
 
 from pica_mi.capture import (Camera, Capture, CaptureError, MultifaceWriter, read_image,
                              read_krt, read_obj, write_image)
-from pica_mi.capture.images import atomic_path
+from pica_mi.io import atomic_path
 from pica_mi.capture.multiface import read_head_pose
 
 REPO = Path(__file__).resolve().parents[1]

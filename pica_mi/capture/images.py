@@ -24,17 +24,15 @@ from __future__ import annotations
 
 import io
 import os
-import secrets
 import struct
 import zlib
-from contextlib import contextmanager
 from functools import lru_cache
 from pathlib import Path
-from typing import Iterator
 
 import numpy as np
 
 from pica_mi.capture.errors import CaptureError
+from pica_mi.io import atomic_path, atomic_write_bytes
 
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 IMAGE_EXTENSIONS = (".png", ".exr", ".jpg", ".jpeg")
@@ -71,39 +69,6 @@ def _decode_lut(bits: int) -> np.ndarray:
     lut = srgb_to_linear(np.arange(maxv + 1, dtype=np.float64) / maxv).astype(np.float32)
     lut.flags.writeable = False
     return lut
-
-
-# ---------------------------------------------------------------------------- atomic writes
-@contextmanager
-def atomic_path(path: str | os.PathLike) -> Iterator[Path]:
-    """Yield a temporary path next to ``path``; on success it replaces ``path`` atomically,
-    on error it is removed. Creates the parent folders."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.{secrets.token_hex(4)}.tmp{path.suffix}")
-    try:
-        yield tmp
-        os.replace(tmp, path)
-    except BaseException:
-        try:
-            tmp.unlink()
-        except FileNotFoundError:
-            pass
-        raise
-
-
-def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> Path:
-    """Write ``data`` to ``path`` atomically; returns the path."""
-    path = Path(path)
-    with atomic_path(path) as tmp:
-        with open(tmp, "xb") as f:
-            f.write(data)
-    return path
-
-
-def atomic_write_text(path: str | os.PathLike, text: str) -> Path:
-    """Write UTF-8 ``text`` to ``path`` atomically; returns the path."""
-    return atomic_write_bytes(path, text.encode("utf-8"))
 
 
 # ---------------------------------------------------------------------------- PNG codec

@@ -38,7 +38,8 @@ import numpy as np
 from pica_mi.capture.camera import Camera, check_rotation
 from pica_mi.capture.capture import Capture, frame_id, read_manifest, sort_frame_ids
 from pica_mi.capture.errors import CaptureError
-from pica_mi.capture.images import (atomic_write_text, image_size, write_image, write_mask)
+from pica_mi.capture.images import image_size, write_image, write_mask
+from pica_mi.io import atomic_write_text
 
 KRT_NAME = "KRT"
 MANIFEST_NAME = "manifest.json"

@@ -35,8 +35,8 @@ from pica_mi.capture.conventions import (camera_to_opengl, opengl_to_opencv,
                                          principal_point_corner_to_opencv,
                                          principal_point_opencv_to_corner)
 from pica_mi.capture.errors import CaptureError
-from pica_mi.capture.images import (atomic_write_bytes, atomic_write_text, image_size,
-                                    read_image, read_mask, write_image, write_mask)
+from pica_mi.capture.images import image_size, read_image, read_mask, write_image, write_mask
+from pica_mi.io import atomic_write_bytes, atomic_write_text
 
 SEGMENT = "default"
 FRAME = "000000"

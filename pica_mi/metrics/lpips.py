@@ -471,7 +471,7 @@ def fetch_lpips_weights(cache=None, from_dir=None, force: bool = False,
     """
     from safetensors.torch import save as safetensors_bytes
 
-    from pica_mi.capture.images import atomic_write_bytes
+    from pica_mi.io import atomic_write_bytes
 
     report = report or (lambda msg: None)
     nets = list(dict.fromkeys(_net_name(n) for n in nets))

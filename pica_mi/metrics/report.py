@@ -15,13 +15,13 @@ import json
 import logging
 import math
 import os
-from contextlib import contextmanager
 from pathlib import Path
-from typing import Iterator, Mapping, Sequence
+from typing import Mapping, Sequence
 
 import numpy as np
 
-from pica_mi.capture.images import atomic_path, atomic_write_text, srgb_to_linear
+from pica_mi.capture.images import srgb_to_linear
+from pica_mi.io import atomic_path, atomic_write_text, locked_folder
 from pica_mi.metrics.image_metrics import SSIM_WIN, _mse, _prepare, _ssim, psnr_from_mse, to_255
 
 log = logging.getLogger("pica_mi.metrics")
@@ -181,30 +181,6 @@ def _jsonable(v):
     raise TypeError(f"cannot write a {type(v).__name__} to metrics JSON: {v!r}")
 
 
-@contextmanager
-def _locked(path: Path) -> Iterator[None]:
-    """Exclusive advisory lock (``flock``) on the destination folder while a JSON file is
-    read, merged and replaced, so that concurrent evals of different splits sharing one file
-    do not lose each other's entries. Leaves no lock file behind; where the platform or file
-    system cannot lock a folder the merge goes ahead unlocked."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    try:
-        import fcntl
-
-        fd = os.open(path.parent, os.O_RDONLY)
-    except (ImportError, OSError):  # pragma: no cover - not POSIX
-        yield
-        return
-    try:
-        try:
-            fcntl.flock(fd, fcntl.LOCK_EX)
-        except OSError:  # pragma: no cover - e.g. a file system without flock
-            pass
-        yield
-    finally:
-        os.close(fd)          # closing releases the lock
-
-
 def check_existing_metrics(path) -> dict:
     """The splits already in a metrics JSON ({} when there is none); ValueError naming the
     file when it could not be merged (a merge never overwrites such a file)."""
@@ -223,7 +199,7 @@ def check_existing_metrics(path) -> dict:
 
 
 def _merge_write(path: Path, new: Mapping) -> dict:
-    with _locked(path):
+    with locked_folder(path):
         data = check_existing_metrics(path)
         data.update(_jsonable(dict(new)))
         text = json.dumps(data, indent=2, allow_nan=False) + "\n"

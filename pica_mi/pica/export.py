@@ -5,7 +5,7 @@ from pathlib import Path
 
 import numpy as np
 
-from pica_mi.capture.images import atomic_path
+from pica_mi.io import atomic_path
 from pica_mi.capture.multiface import write_obj
 from pica_mi.render.mesh import split_uv_seams
 

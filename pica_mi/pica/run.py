@@ -16,7 +16,7 @@ from pathlib import Path
 import torch
 
 from pica_mi.capture import Capture
-from pica_mi.capture.images import atomic_write_text
+from pica_mi.io import atomic_write_text
 from pica_mi.pica.config import PiCAConfig
 from pica_mi.pica.method import PiCAMethod
 from pica_mi.train import Splits, make_splits

@@ -20,7 +20,7 @@ import torch
 
 from pica_mi.capture import Capture
 from pica_mi.capture.errors import CaptureError
-from pica_mi.capture.images import atomic_write_text
+from pica_mi.io import atomic_write_text
 
 #: evaluation splits of a PVA run
 PVA_SPLITS = ("unseen-identities", "heldout-cameras", "heldout-expressions", "train")

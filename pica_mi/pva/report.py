@@ -25,7 +25,7 @@ from pathlib import Path
 
 import numpy as np
 
-from pica_mi.capture.images import atomic_write_text
+from pica_mi.io import atomic_write_text
 
 COLUMNS = ("mse", "psnr", "ssim", "lpips")
 
@@ -415,7 +415,7 @@ def _plot_views(ablation: dict, meta: dict, path: Path) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from pica_mi.capture.images import atomic_path
+    from pica_mi.io import atomic_path
 
     fig, ax = plt.subplots(figsize=(5, 3.5))
     for label, per in ablation.items():

@@ -15,7 +15,7 @@ from pathlib import Path
 
 import torch
 
-from pica_mi.capture.images import atomic_write_text
+from pica_mi.io import atomic_write_text
 from pica_mi.pva.config import PVARunConfig
 from pica_mi.pva.datamanager import (PVA_SPLITS, PVASplits, corpus_path, make_pva_splits,
                                      read_corpus)

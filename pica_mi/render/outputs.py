@@ -5,7 +5,8 @@ from pathlib import Path
 
 import numpy as np
 
-from pica_mi.capture.images import atomic_path, linear_to_srgb, write_image
+from pica_mi.capture.images import linear_to_srgb, write_image
+from pica_mi.io import atomic_path
 
 
 def to_uint8(linear_rgb: np.ndarray) -> np.ndarray:

@@ -254,7 +254,7 @@ def _synthesize_in_parallel(cfg: SynthConfig, out: Path, names: list, todo: list
 
 
 def _write_json(path: Path, data: dict) -> None:
-    from pica_mi.capture.images import atomic_write_text
+    from pica_mi.io import atomic_write_text
 
     atomic_write_text(path, json.dumps(data, indent=1))
 

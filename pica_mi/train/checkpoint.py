@@ -28,7 +28,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from pica_mi.capture.images import atomic_path
+from pica_mi.io import atomic_path
 
 FORMAT = "pica-mi-checkpoint"
 VERSION = 1

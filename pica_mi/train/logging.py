@@ -19,7 +19,8 @@ from pathlib import Path
 
 import numpy as np
 
-from pica_mi.capture.images import atomic_path, atomic_write_text, linear_to_srgb, write_image
+from pica_mi.capture.images import linear_to_srgb, write_image
+from pica_mi.io import atomic_path, atomic_write_text
 
 log = logging.getLogger("pica_mi.train")
 

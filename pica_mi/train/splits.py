@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
-from pica_mi.capture.images import atomic_write_text
+from pica_mi.io import atomic_write_text
 
 SPLIT_NAMES = ("train", "heldout-cameras", "heldout-expressions")
 _LIST_FIELDS = ("train_cameras", "heldout_cameras", "train_segments", "heldout_segments")

@@ -37,7 +37,7 @@ import numpy as np
 import torch
 from tqdm.auto import tqdm
 
-from pica_mi.capture.images import atomic_write_text
+from pica_mi.io import atomic_write_text
 from pica_mi.train import distributed as dist
 from pica_mi.train.checkpoint import (CheckpointDir, CheckpointError, load_checkpoint,
                                       set_rng_state, set_torch_rng_states, torch_rng_states)
