@@ -35,8 +35,9 @@ def main() -> None:
         torch.set_num_threads(args.threads)
         dr.set_thread_count(args.threads)
 
+    from pica_mi.drjit_util import weights_as_scalars
     from pica_mi.pica.pixel_decoder import (PixelDecoderConfig, PixelDecoderParams, _bilinear_torch,
-                                            evaluate_drjit, evaluate_torch, weights_as_scalars)
+                                            evaluate_drjit, evaluate_torch)
 
     torch.manual_seed(0)
     cfg = PixelDecoderConfig()

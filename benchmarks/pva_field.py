@@ -1,7 +1,7 @@
 """PVA's pixel-aligned field, forward + backward throughput: inside the ``pica_volume``
 Mitsuba integrator (torch inputs bridged once per render with ``dr.wrap``, the replay
 backward with the fused field adjoint) versus the plain PyTorch implementation of the same
-field and renderer (``pica_mi.pva.reference_torch``), same rays, samples, sizes and CPU.
+field and renderer (``pica_mi.volume.reference_torch``), same rays, samples, sizes and CPU.
 
 One step renders ``--rays`` pixels of a target view (PVA trains on 4 images x 256 rays) with
 ``--samples`` samples each, from ``--views`` conditioning feature maps, and back-propagates a
@@ -45,16 +45,17 @@ def main() -> None:
         dr.set_thread_count(args.threads)
         torch.set_num_threads(args.threads)
     from pica_mi.capture.camera import Camera
-    from pica_mi.pva.cameras import camera_rays
-    from pica_mi.pva.config import PVAFieldConfig, VolumeConfig
-    from pica_mi.pva.pixel_aligned import PixelAlignedField, PixelAlignedParams
-    from pica_mi.pva.reference_torch import pixel_aligned_field_torch, render_rays_torch
-    from pica_mi.pva.renderer import VolumeRenderer, pixel_aligned_inputs
-    from pica_mi.pva.sampling import jitter_numpy
+    from pica_mi.volume.cameras import camera_rays
+    from pica_mi.volume.config import PixelAlignedFieldConfig, VolumeConfig
+    from pica_mi.volume.pixel_aligned import PixelAlignedField, PixelAlignedParams
+    from pica_mi.volume.reference_torch import pixel_aligned_field_torch, render_rays_torch
+    from pica_mi.volume.pixel_aligned import pixel_aligned_inputs
+    from pica_mi.volume.renderer import VolumeRenderer
+    from pica_mi.volume.sampling import jitter_numpy
 
     torch.manual_seed(0)
-    base = PVAFieldConfig.paper() if args.config == "paper" else PVAFieldConfig.small()
-    cfg = PVAFieldConfig(**{**base.__dict__, "n_views": args.views})
+    base = PixelAlignedFieldConfig.paper() if args.config == "paper" else PixelAlignedFieldConfig.small()
+    cfg = PixelAlignedFieldConfig(**{**base.__dict__, "n_views": args.views})
     volume = VolumeConfig(n_samples=args.samples)
     size = 128
 

@@ -40,15 +40,16 @@ def child(kind: str, rays: int, samples: int) -> dict:
     import drjit as dr
 
     from pica_mi.capture.camera import Camera
-    from pica_mi.pva.cameras import camera_rays
-    from pica_mi.pva.config import PVAFieldConfig, VolumeConfig
-    from pica_mi.pva.pixel_aligned import PixelAlignedField, PixelAlignedParams
-    from pica_mi.pva.reference_torch import pixel_aligned_field_torch, render_rays_torch
-    from pica_mi.pva.renderer import VolumeRenderer, pixel_aligned_inputs
-    from pica_mi.pva.sampling import jitter_numpy
+    from pica_mi.volume.cameras import camera_rays
+    from pica_mi.volume.config import PixelAlignedFieldConfig, VolumeConfig
+    from pica_mi.volume.pixel_aligned import PixelAlignedField, PixelAlignedParams
+    from pica_mi.volume.reference_torch import pixel_aligned_field_torch, render_rays_torch
+    from pica_mi.volume.pixel_aligned import pixel_aligned_inputs
+    from pica_mi.volume.renderer import VolumeRenderer
+    from pica_mi.volume.sampling import jitter_numpy
 
     torch.manual_seed(0)
-    cfg = PVAFieldConfig.small()
+    cfg = PixelAlignedFieldConfig.small()
     volume = VolumeConfig(n_samples=samples)
     size = 128
 

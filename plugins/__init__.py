@@ -9,6 +9,7 @@ variant is set.
 | ``pica_raster`` | integrator | ``raster.py``        |
 | ``pica_opencv`` | sensor     | ``opencv_sensor.py`` |
 | ``pica_pixel_decoder`` | bsdf | ``pixel_decoder.py`` |
+| ``pica_volume`` | integrator | ``volume_integrator.py`` (imports only ``pica_mi.volume``) |
 """
 from __future__ import annotations
 

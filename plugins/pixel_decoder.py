@@ -5,7 +5,8 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
-from pica_mi.pica.pixel_decoder import PixelDecoderConfig, evaluate_drjit, weights_as_scalars
+from pica_mi.drjit_util import weights_as_scalars
+from pica_mi.pica.pixel_decoder import PixelDecoderConfig, evaluate_drjit
 
 
 def _ints(text: str) -> tuple:

@@ -7,7 +7,7 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
-from pica_mi.pva.sampling import box_span_drjit, jitter_drjit, seed_offset
+from pica_mi.volume.sampling import box_span_drjit, jitter_drjit, seed_offset
 
 _NO_GRAD_OK = dr.ADFlag.Default | dr.ADFlag.AllowNoGrad
 
@@ -24,12 +24,12 @@ class _Prefixed:
 
 class VolumeIntegrator(mi.ad.integrators.common.ADIntegrator):
     r"""
-    Volume rendering of a :class:`pica_mi.pva.field.Field` inside the cube [-1, 1]^3 of a
+    Volume rendering of a :class:`pica_mi.volume.field.Field` inside the cube [-1, 1]^3 of a
     volume frame, one ray per pixel through its centre.
 
     Each ray is moved to the volume frame by ``to_volume`` and marched over its span inside
     the cube with ``n_samples`` stratified samples ``t_i = t0 + (i + u_i)(t1 - t0) / n_s``
-    (``u_i`` a hash of pixel, sample and render seed: :mod:`pica_mi.pva.sampling`). With
+    (``u_i`` a hash of pixel, sample and render seed: :mod:`pica_mi.volume.sampling`). With
     ``alpha_i = 1 - exp(-sigma_i delta_i)`` and ``T_i = prod_{j<i} (1 - alpha_j)``:
     ``I_rgb = sum_i T_i alpha_i c_i``, ``I_alpha = 1 - prod_i (1 - alpha_i)``, and the pixel
     is ``gain * (I_rgb + (1 - I_alpha) I_bg) + bias`` (eq. 11 and the per-camera colour
@@ -43,7 +43,7 @@ class VolumeIntegrator(mi.ad.integrators.common.ADIntegrator):
     (dL/dI_rgb . (T_{i+1} c_i - S_i) + dL/dI_alpha T_n)`` (``S_i`` the colour of the samples
     behind i), and back-propagates them into the field inside the symbolic loop: by
     ``dr.backward_from`` on the sample's evaluation, or by the field's fused adjoint
-    (:meth:`pica_mi.pva.field.Field.adjoint`), whose weight gradients stay in per-lane
+    (:meth:`pica_mi.volume.field.Field.adjoint`), whose weight gradients stay in per-lane
     registers until one reduction after the loop. Memory is flat in ``n_samples``. The
     forward's totals are kept per sensor until the scene's parameters change, so the
     backward pass does not march a primal pass again.

@@ -9,6 +9,8 @@ no temporary or half-written files.
 """
 from __future__ import annotations
 
+import dataclasses
+
 import json
 import shutil
 import subprocess
@@ -522,8 +524,7 @@ def pristine_run(pristine, tmp_path_factory, variant_name) -> Path:
     from pica_mi.pica.run import create_run
     from pica_mi.train import CheckpointDir
 
-    cfg = small()
-    cfg.n_heldout_cameras = 1
+    cfg = dataclasses.replace(small(), n_heldout_cameras=1)
     run = tmp_path_factory.mktemp("run") / "run"
     method = create_run(pristine, run, cfg)
     CheckpointDir(run / "checkpoints").save(0, method.model, None, np.random.default_rng(0))

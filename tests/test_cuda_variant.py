@@ -1,7 +1,8 @@
-"""The CUDA variant, when a GPU is there: the raster path, the pixel decoder and a PiCA
-training step give the same results as on ``llvm_ad_rgb``. Skipped without a CUDA GPU; the
-whole suite runs on CUDA with ``PICA_MI_VARIANT=cuda_ad_rgb`` (``scripts/test.sh`` does that
-pass by itself when a GPU is present)."""
+"""The CUDA variant, when a GPU is there: the raster path (a quad), a pixel-decoder
+evaluation, and one training step of every registered method on its example data give the
+same results as on ``llvm_ad_rgb``. Skipped without a CUDA GPU; the whole suite runs on CUDA
+with ``PICA_MI_VARIANT=cuda_ad_rgb`` (``scripts/test.sh`` does that pass by itself when a GPU
+is present)."""
 from __future__ import annotations
 
 import subprocess
@@ -60,3 +61,81 @@ def test_raster_render_and_gradients_match_llvm(tmp_path):
     np.testing.assert_allclose(gpu["image"], cpu["image"], atol=1e-4)
     np.testing.assert_allclose(gpu["grad"], cpu["grad"], rtol=1e-3, atol=1e-4)
     assert np.abs(cpu["grad"]).max() > 0
+
+
+_DECODER_SCRIPT = textwrap.dedent("""
+    import json, sys
+    import numpy as np
+    import torch
+    import pica_mi
+    pica_mi.set_variant(sys.argv[1])
+    import drjit as dr
+    import mitsuba as mi
+    from pica_mi.pica.pixel_decoder import PixelDecoderConfig, PixelDecoderParams, evaluate_drjit
+    torch.manual_seed(0)
+    cfg = PixelDecoderConfig(uv_map_size=16, uv_line_size=16)
+    params = PixelDecoderParams(cfg)
+    rng = np.random.default_rng(0)
+    n = 4096
+    uv = [mi.Float(rng.random(n).astype(np.float32)) for _ in range(2)]
+    xyz = [mi.Float(rng.standard_normal(n).astype(np.float32)) for _ in range(3)]
+    expr = mi.TensorXf(rng.standard_normal((16, 16, 4)).astype(np.float32))
+    maps = [mi.TensorXf(t.detach().numpy()) for t in (params.uv_map, params.uv_u, params.uv_v)]
+    flat = mi.Float(params.flat_weights().detach().numpy())
+    rgb = evaluate_drjit(uv, xyz, maps + [expr], flat, params.layer_shapes(), cfg)
+    print(json.dumps({"rgb": [np.array(c).tolist() for c in rgb]}))
+    """)
+
+_STEP_SCRIPT = textwrap.dedent("""
+    import json, sys
+    from pathlib import Path
+    import numpy as np
+    import torch
+    import pica_mi
+    pica_mi.set_variant(sys.argv[1])
+    from pica_mi import methods
+    from pica_mi.cli.main import build_parser
+    spec = methods.get(sys.argv[2])
+    folder = Path(sys.argv[3])
+    example = spec.example(folder / "data") if sys.argv[4] == "make" else json.loads(sys.argv[4])
+    out = folder / ("run_" + sys.argv[1])
+    args = build_parser().parse_args(["fit", spec.name, "--" + spec.data_option,
+                                      str(example["data"]), "--out", str(out), *example["fit"]])
+    method = spec.create_run(args, out, spec.new_config(args))
+    torch.manual_seed(0)
+    losses = method.training_step(1, np.random.default_rng(0))
+    losses["loss"].backward()
+    grads = [float(p.grad.norm()) for p in method.model.parameters() if p.grad is not None]
+    print(json.dumps({"loss": float(losses["loss"]), "grads": grads,
+                      "example": {**example, "data": str(example["data"])}}))
+    """)
+
+
+def _json_run(script: str, *argv) -> dict:
+    import json
+
+    out = subprocess.run([sys.executable, "-c", script, *map(str, argv)], check=True,
+                         capture_output=True, text=True, timeout=900)
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+def test_pixel_decoder_evaluation_matches_llvm():
+    import numpy as np
+
+    cpu, gpu = _json_run(_DECODER_SCRIPT, "llvm_ad_rgb"), _json_run(_DECODER_SCRIPT, "cuda_ad_rgb")
+    np.testing.assert_allclose(gpu["rgb"], cpu["rgb"], rtol=1e-4, atol=1e-5)
+
+
+@pytest.mark.parametrize("name", ["pica", "pva"])
+def test_a_training_step_matches_llvm(name, tmp_path):
+    """Loss and parameter-gradient norms of one training step, on the method's example data
+    (made once, by the llvm run), on both variants."""
+    import json
+
+    import numpy as np
+
+    cpu = _json_run(_STEP_SCRIPT, "llvm_ad_rgb", name, tmp_path, "make")
+    gpu = _json_run(_STEP_SCRIPT, "cuda_ad_rgb", name, tmp_path, json.dumps(cpu["example"]))
+    assert np.isfinite(cpu["loss"]) and cpu["grads"]
+    np.testing.assert_allclose(gpu["loss"], cpu["loss"], rtol=1e-3)
+    np.testing.assert_allclose(gpu["grads"], cpu["grads"], rtol=1e-2, atol=1e-7)

@@ -1,10 +1,11 @@
 """``pica-mi eval RUN``: metrics of a fitted avatar on a split, as JSON, plus an image grid
-(ground truth | prediction | error map).
+(ground truth | prediction | error map), for a run of any registered method.
 
 PiCA runs: ``train``, ``heldout-cameras``, ``heldout-expressions``. PVA runs (and cNeRF
 baselines): ``unseen-identities`` (people never trained on, at held-out cameras),
 ``heldout-cameras``, ``heldout-expressions``, ``train``, each conditioned on ``--views N``
-fixed frontal views of the same frame."""
+fixed frontal views of the same frame. What each split holds is written in the run's
+``splits.json`` (``split_meanings``)."""
 from __future__ import annotations
 
 
@@ -14,10 +15,10 @@ def add_parser(sub) -> None:
     p.add_argument("--split", required=True,
                    help="train, heldout-cameras or heldout-expressions; PVA runs also "
                         "unseen-identities")
-    p.add_argument("--views", type=int, default=2,
+    p.add_argument("--views", type=int, default=None,
                    help="(PVA runs) conditioning views (default 2)")
     p.add_argument("--out", required=True, help="metrics JSON (other splits in it are kept)")
-    p.add_argument("--capture", default=None, help="capture folder, if it moved")
+    p.add_argument("--capture", default=None, help="(PiCA runs) capture folder, if it moved")
     p.add_argument("--corpus", default=None, help="(PVA runs) corpus folder, if it moved")
     p.add_argument("--max-images", type=int, default=None, help="evaluate at most N views")
     p.add_argument("--samples", type=int, default=None,
@@ -30,74 +31,45 @@ def add_parser(sub) -> None:
     p.set_defaults(run=run)
 
 
+#: options of ``eval`` that only some methods read (MethodSpec.eval_options)
+METHOD_OPTIONS = {"views": "--views", "samples": "--samples", "corpus": "--corpus",
+                  "capture": "--capture"}
+
+
 def run(args) -> int:
     from pathlib import Path
 
     import pica_mi
+    from pica_mi import methods
     from pica_mi.metrics import per_image_path, write_metrics_json
     from pica_mi.metrics.report import check_existing_metrics
-    from pica_mi.pica.run import evaluate, is_pica_run, open_run
-    from pica_mi.pva.run import is_pva_run
-    from pica_mi.train import SPLIT_NAMES
 
-    if args.max_images is not None and args.max_images < 1:
-        raise ValueError(f"--max-images must be >= 1, got {args.max_images}")
-    if is_pva_run(args.run_dir):
-        return run_pva(args)
-    if args.samples is not None:
-        raise ValueError("--samples is for PVA runs (volume rendering)")
-    if args.split not in SPLIT_NAMES:
-        raise ValueError(f"unknown split '{args.split}'; choose one of {', '.join(SPLIT_NAMES)}")
-    if not is_pica_run(args.run_dir):
-        raise FileNotFoundError(f"{args.run_dir}: not a fitted run (no pica.json or pva.json)")
+    methods.check_positive("max-images", args.max_images)
+    spec = methods.spec_of_run(args.run_dir)
+    data_option = {"capture": "capture", "corpus": "corpus"}.get(spec.data_option)
+    for option, flag in METHOD_OPTIONS.items():
+        if getattr(args, option) is not None and option not in spec.eval_options and \
+                option != data_option:
+            raise ValueError(f"{flag} is not an option of {spec.name} runs")
+    if args.split not in spec.splits:
+        raise ValueError(f"unknown split '{args.split}'; choose one of {', '.join(spec.splits)}")
+    if spec.check_eval is not None:
+        spec.check_eval(args, args.run_dir)
     out = Path(args.out)
     for path in (out, per_image_path(out)):  # refused before any work: no new grid is left
         check_existing_metrics(path)
     pica_mi.set_variant(args.variant)
-    method = open_run(args.run_dir, capture_dir=args.capture)
+    method = spec.open_run(args.run_dir, getattr(args, data_option) if data_option else None,
+                           load_weights=True, progress=not args.quiet, args=args)
     grid = out.with_name(f"{out.stem}_{args.split}_grid.png")
-    summary, per_image = evaluate(method, args.split, args.max_images, grid_path=grid,
-                                  progress=not args.quiet,
-                                  lpips=None if args.lpips == "none" else args.lpips)
+    summary, per_image = methods.evaluate(spec, method, args.split, args, args.max_images,
+                                          grid_path=grid, progress=not args.quiet,
+                                          lpips=None if args.lpips == "none" else args.lpips)
+    if spec.finish_summary is not None:
+        summary = spec.finish_summary(summary, method, args)
     write_metrics_json(out, {args.split: summary}, {args.split: per_image})
     lp = f", LPIPS ({args.lpips}) {summary['lpips']:.4f}" if "lpips" in summary else ""
-    print(f"{args.split}: MSE {summary['mse']:.2f}, PSNR {summary['psnr']:.2f} dB, "
+    views = f" ({summary['views']} views)" if "views" in summary else ""
+    print(f"{args.split}{views}: MSE {summary['mse']:.2f}, PSNR {summary['psnr']:.2f} dB, "
           f"SSIM {summary['ssim']:.4f}{lp} over {summary['n_images']} images -> {out}, {grid}")
-    return 0
-
-
-def run_pva(args) -> int:
-    from pathlib import Path
-
-    import pica_mi
-    from pica_mi.metrics import per_image_path, write_metrics_json
-    from pica_mi.metrics.report import check_existing_metrics
-    from pica_mi.pva.datamanager import PVA_SPLITS, PVASplits
-    from pica_mi.pva.run import evaluate, open_run
-
-    if args.split not in PVA_SPLITS:
-        raise ValueError(f"unknown split '{args.split}'; choose one of {', '.join(PVA_SPLITS)}")
-    if args.views < 1:
-        raise ValueError(f"--views must be >= 1, got {args.views}")
-    if args.samples is not None and args.samples < 1:
-        raise ValueError(f"--samples must be >= 1, got {args.samples}")
-    out = Path(args.out)
-    for path in (out, per_image_path(out)):
-        check_existing_metrics(path)
-    pool = len(PVASplits.load(Path(args.run_dir) / "splits.json").conditioning_cameras)
-    if args.views > pool:
-        raise ValueError(f"--views {args.views}: the run's conditioning pool has {pool} cameras")
-    pica_mi.set_variant(args.variant)
-    method = open_run(args.run_dir, corpus_dir=args.corpus, progress=not args.quiet,
-                      n_samples=args.samples)
-    grid = out.with_name(f"{out.stem}_{args.split}_grid.png")
-    summary, per_image = evaluate(method, args.split, args.views, args.max_images,
-                                  grid_path=grid, progress=not args.quiet,
-                                  lpips=None if args.lpips == "none" else args.lpips)
-    summary["samples_per_ray"] = method.cfg.volume.n_samples
-    write_metrics_json(out, {args.split: summary}, {args.split: per_image})
-    lp = f", LPIPS ({args.lpips}) {summary['lpips']:.4f}" if "lpips" in summary else ""
-    print(f"{args.split} ({args.views} views): MSE {summary['mse']:.2f}, PSNR "
-          f"{summary['psnr']:.2f} dB, SSIM {summary['ssim']:.4f}{lp} over "
-          f"{summary['n_images']} images -> {out}, {grid}")
     return 0

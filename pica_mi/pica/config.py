@@ -1,5 +1,6 @@
 """PiCA configurations: ``paper`` follows supplemental B exactly; ``small`` trains on 2 CPU
-cores (same structure, smaller maps and fewer channels)."""
+cores (same structure, smaller maps and fewer channels). Frozen dataclasses, validated once:
+``dataclasses.replace`` derives a variant."""
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass, field
@@ -7,7 +8,7 @@ from dataclasses import asdict, dataclass, field
 from pica_mi.pica.pixel_decoder import PixelDecoderConfig
 
 
-@dataclass
+@dataclass(frozen=True)
 class PiCAModelConfig:
     position_map_size: int = 256                   # w
     texture_size: int = 1024                       # encoder input texture, 4 w
@@ -21,7 +22,7 @@ class PiCAModelConfig:
     geometry_scale_mm: float = 10.0                # decoder output 1 = this many mm
 
 
-@dataclass
+@dataclass(frozen=True)
 class PiCALossConfig:
     image: float = 1.0
     kl: float = 1e-3
@@ -33,7 +34,7 @@ class PiCALossConfig:
     ema: float = 1e-4                               # lambda_mu of the target V_mu
 
 
-@dataclass
+@dataclass(frozen=True)
 class PiCAConfig:
     name: str = "paper"
     model: PiCAModelConfig = field(default_factory=PiCAModelConfig)
@@ -59,6 +60,12 @@ class PiCAConfig:
                              f"{self.background!r}")
         if int(self.render_subpixels) < 1:
             raise ValueError(f"PiCA render_subpixels must be >= 1, got {self.render_subpixels}")
+        for name in ("batch_size", "iters"):
+            if int(getattr(self, name)) < 1:
+                raise ValueError(f"PiCA {name} must be >= 1, got {getattr(self, name)}")
+        for name in ("n_heldout_cameras", "n_heldout_segments"):
+            if int(getattr(self, name)) < 0:
+                raise ValueError(f"PiCA {name} must be >= 0, got {getattr(self, name)}")
 
     def to_json(self) -> dict:
         return asdict(self)

@@ -23,6 +23,8 @@ from dataclasses import dataclass
 import torch
 from torch import nn
 
+from pica_mi.drjit_util import BilinearTaps, reduce_mode, weights_as_scalars
+
 
 @dataclass
 class PixelDecoderConfig:
@@ -83,28 +85,6 @@ class PixelDecoderParams(nn.Module):
 
 
 # ----------------------------------------------------------------------------- Dr.Jit
-def _reduce_mode():
-    import drjit as dr
-    import mitsuba as mi
-
-    # weight gradients sum over every shading point: per-thread copies (Expand) beat atomics
-    # by far on the CPU; the GPU backend has no Expand mode
-    return dr.ReduceMode.Expand if mi.variant().startswith("llvm") else dr.ReduceMode.Auto
-
-
-def weights_as_scalars(flat) -> list:
-    """The (P,) weights as P opaque width-1 Floats, without AD.
-
-    Opaque, so that new weights (every training step) reuse the compiled kernel instead of
-    being baked into it as literals. Reads the array back: call it outside symbolic calls
-    and loops (the shader calls it when its parameters change).
-    """
-    import drjit as dr
-    import mitsuba as mi
-
-    return [dr.opaque(mi.Float, float(v)) for v in dr.detach(flat).numpy()]
-
-
 def _layer_plan(layer_shapes, cfg):
     """[(n_out, n_in, weight offset, omega or None for linear, starts main net)]."""
     plan, offset = [], 0
@@ -256,98 +236,19 @@ def _flatten_contrib(acc, plan) -> list:
 
 
 # ------------------------------------------------------------------- map lookups (Dr.Jit)
-def _array_type(channels: int):
-    import mitsuba as mi
-
-    return {2: mi.Array2f, 3: mi.Array3f, 4: mi.Array4f}.get(channels)
-
-
-class _MapTaps:
-    """Bilinear taps of one map at a coordinate, with the rule of Dr.Jit's textures in
-    ``Linear`` filter and ``Clamp`` wrap mode: texel centres at (k + 0.5) / res, border
-    texels repeated. A 2D map is (H, W, C) sampled at (u, v) (u along W, v = 0 on row 0); a
-    1D map is (L, C) sampled at one coordinate."""
-
-    def __init__(self, shape, coords):
-        import drjit as dr
-        import mitsuba as mi
-
-        self.shape = tuple(int(v) for v in shape)
-        self.channels = self.shape[-1]
-        res = self.shape[:-1][::-1]  # (W, H) or (L,)
-        self.res, idx, self.frac = res, [], []
-        for c, r in zip(coords, res):
-            x = dr.fma(c, float(r), -0.5)
-            x0 = dr.floor(x)
-            i0 = mi.Int32(x0)
-            self.frac.append(x - x0)
-            idx.append((mi.UInt32(dr.clip(i0, 0, r - 1)), mi.UInt32(dr.clip(i0 + 1, 0, r - 1))))
-        if len(res) == 2:
-            (xa, xb), (ya, yb) = idx
-            fx, fy = self.frac
-            W = res[0]
-            self.texels = [ya * W + xa, ya * W + xb, yb * W + xa, yb * W + xb]
-            self.weights = [(1 - fx) * (1 - fy), fx * (1 - fy), (1 - fx) * fy, fx * fy]
-        else:
-            (xa, xb), = idx
-            fx, = self.frac
-            self.texels, self.weights = [xa, xb], [1 - fx, fx]
-
-    def corners(self, source, active=True) -> list:
-        """Per corner, the C channel values (lists of Floats)."""
-        import drjit as dr
-        import mitsuba as mi
-
-        C, T = self.channels, _array_type(self.channels)
-        out = []
-        for t in self.texels:
-            if T is not None:
-                v = dr.gather(T, source, t, active)
-                out.append([v[k] for k in range(C)])
-            else:
-                out.append([dr.gather(mi.Float, source, t * C + k, active) for k in range(C)])
-        return out
-
-    def value(self, corners) -> list:
-        import drjit as dr
-
-        out = []
-        for k in range(self.channels):
-            acc = corners[0][k] * self.weights[0]
-            for c, w in zip(corners[1:], self.weights[1:]):
-                acc = dr.fma(c[k], w, acc)
-            out.append(acc)
-        return out
-
-    def scatter_grad(self, target, grad, active, mode) -> None:
-        """Adds the bilinear share of ``grad`` (C Floats) to each corner texel of ``target``."""
-        import drjit as dr
-
-        C, T = self.channels, _array_type(self.channels)
-        for t, w in zip(self.texels, self.weights):
-            if T is not None:
-                dr.scatter_add(target, T(*[g * w for g in grad]), t, active, mode=mode)
-            else:
-                for k in range(C):
-                    dr.scatter_add(target, grad[k] * w, t * C + k, active, mode=mode)
-
-    def coord_grad(self, corners, grad) -> list:
-        """d(sum_k grad_k value_k) / d(coordinate), one Float per coordinate."""
-        dots = [sum(g * c[k] for k, g in enumerate(grad)) for c in corners]
-        if len(self.res) == 1:
-            return [(dots[1] - dots[0]) * self.res[0]]
-        fx, fy = self.frac
-        d00, d10, d01, d11 = dots
-        W, H = self.res
-        return [((1 - fy) * (d10 - d00) + fy * (d11 - d01)) * W,
-                ((1 - fx) * (d01 - d00) + fx * (d11 - d10)) * H]
-
-
 def _map_taps(u, v, maps) -> list:
-    """Taps of the four maps (uv_map, uv_u, uv_v, expression map) at (u, v)."""
+    """Taps of the four maps (uv_map, uv_u, uv_v, expression map) at texture coordinates
+    (u, v) in [0, 1] (u along a map's width, v = 0 on its row 0; texel centres at
+    (k + 0.5) / res, as Dr.Jit's ``Linear`` / ``Clamp`` textures)."""
+    import drjit as dr
+
     uv_map, uv_u, uv_v, expr = maps
-    return [_MapTaps(uv_map.shape, (u, v)), _MapTaps(uv_u.shape, (u,)),
-            _MapTaps(uv_v.shape, (v,)), _MapTaps(expr.shape, (u, v))]
+    taps = []
+    for m, coords in ((uv_map, (u, v)), (uv_u, (u,)), (uv_v, (v,)), (expr, (u, v))):
+        res = tuple(int(r) for r in m.shape[:-1][::-1])          # (W, H) or (L,)
+        texel = [dr.fma(c, float(r), -0.5) for c, r in zip(coords, res)]
+        taps.append(BilinearTaps(texel, res, int(m.shape[-1])))
+    return taps
 
 
 def _lookup(taps, maps, active=True):
@@ -375,7 +276,7 @@ def _backward_folded(uv, xyz, maps, delta, flat, w, plan, need):
     lanes = (n + 16 * FOLD - 1) // (16 * FOLD) * 16
     lane = dr.arange(mi.UInt32, lanes)
     base = (lane // 16) * (16 * FOLD) + lane % 16
-    mode = _reduce_mode()
+    mode = reduce_mode()
     grad_maps = [dr.zeros(mi.Float, dr.width(m.array)) for m in maps]
     grad_uv = [dr.empty(mi.Float, n) for _ in range(2)]  # every entry is written below
     layers = _layer_arrays(w, plan)
@@ -400,7 +301,7 @@ def _backward_folded(uv, xyz, maps, delta, flat, w, plan, need):
         if need[0]:
             gu, gv = mi.Float(0.0), mi.Float(0.0)
             for t, c, gm in zip(taps, corners, grads):
-                cg = t.coord_grad(c, gm)
+                cg = [g * r for g, r in zip(t.coord_grad(c, gm), t.res)]  # per texel -> per uv
                 if len(cg) == 2:
                     gu, gv = gu + cg[0], gv + cg[1]
                 elif t is taps[1]:

@@ -7,6 +7,7 @@ import torch
 
 from pica_mi.render.mesh import mitsuba_mesh, split_uv_seams
 from pica_mi.render.sensors import move_perspective_sensor, sensor_dict
+from pica_mi.render.slots import SlotPool
 
 BSDF_KEY = "avatar.bsdf"
 
@@ -26,10 +27,9 @@ class PiCARenderer:
     k x k rays per pixel, box-filtered (RGB is premultiplied by the fractional coverage, which
     the alpha channel holds); 1 traces pixel centres.
 
-    Each batch element renders into a scene of its own (``slot``): Mitsuba's differentiable
-    render replays the scene in the backward pass, so the scene must still hold that element's
-    mesh, camera and maps when ``backward`` runs. Sharing one scene across the renders of a
-    batch would give every render the gradients of the last one.
+    Each batch element renders into a scene of its own (``slot``, a
+    :class:`~pica_mi.render.slots.SlotPool`): sharing one scene across the renders of a batch
+    would give every render the gradients of the last one.
     """
 
     def __init__(self, faces, uvs, face_uvs, n_vertices: int, camera, pixel_cfg,
@@ -40,7 +40,7 @@ class PiCARenderer:
         self.pixel_cfg = pixel_cfg
         self.size = (camera.width, camera.height)
         self._camera0 = camera
-        self._slots: list[_Slot] = []
+        self.slots = SlotPool(self._new_slot)
 
     def _new_slot(self) -> _Slot:
         import mitsuba as mi
@@ -65,9 +65,7 @@ class PiCARenderer:
         return _Slot(scene, mi.traverse(scene), bsdf)
 
     def slot(self, index: int = 0) -> _Slot:
-        while len(self._slots) <= index:
-            self._slots.append(self._new_slot())
-        return self._slots[index]
+        return self.slots[index]
 
     def set_camera(self, camera, slot: int = 0) -> None:
         params = self.slot(slot).params

@@ -97,25 +97,9 @@ def evaluate(method: PiCAMethod, split: str, max_images: int | None = None,
              ) -> tuple[dict, list]:
     """Metrics of ``split`` (MSE on 0-255 images over the foreground, PSNR, SSIM, and LPIPS
     with the ``lpips`` network when its weights are installed) and the per-image list; writes
-    an image grid of a few views when ``grid_path`` is given."""
-    from tqdm.auto import tqdm
+    an image grid of a few views when ``grid_path`` is given
+    (:func:`pica_mi.methods.evaluate`)."""
+    from pica_mi import methods
 
-    from pica_mi.metrics import MetricsAccumulator, evenly_spaced, image_grid
-
-    views = method.data.views_of(split)
-    if not views:
-        raise ValueError(f"split {split} has no images")
-    views = evenly_spaced(views, max_images)
-    acc = MetricsAccumulator(lpips=lpips)
-    rows, labels, masks = [], [], []
-    pick = {int(k * len(views) / 4) for k in range(4)}
-    for k, (s, f, c) in enumerate(tqdm(views, desc=f"eval {split}", disable=not progress)):
-        p = method.predict(s, f, c)
-        acc.add(f"{s}/{f}/{c}", p["rgb"], p["gt"], p["mask"], segment=s, frame=f, camera=c)
-        if k in pick:
-            rows.append((p["gt"], p["rgb"]))
-            masks.append(p["mask"])
-            labels.append(f"{s}/{f} cam {c}")
-    if grid_path is not None:
-        image_grid(rows, grid_path, labels=labels, masks=masks, title=f"PiCA, {split}")
-    return acc.summary(), acc.per_image()
+    return methods.evaluate(methods.get("pica"), method, split, None, max_images, grid_path,
+                            progress, lpips)

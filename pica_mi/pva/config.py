@@ -1,206 +1,21 @@
-"""Configurations of PVA's volumetric core: the pixel-aligned field, the global-code field
-(cNeRF) and the volume the integrator marches through.
+"""The run configuration of a PVA fit (or of its cNeRF baseline) on a multi-identity corpus.
 
-``paper()`` follows the PVA paper (sections 3 and 4.1) where it gives a number: n_s = 128
-samples per ray in a unit cube around the head, 2 conditioning views, camera-summarized
-features (N_cf on the feature plus the camera's rotation quaternion and position), phi the
-NeRF encoding. Where it is silent we chose NeRF's network (8 x 256 ReLU layers, the input
-fed again to the sixth layer, l = 10), d = 64 feature channels and N_cf = (d + 7) -> 128 ->
-64; cNeRF's code has 64 dimensions (section 4.2). Networks this wide run as cooperative
-vectors (``mlp_backend="coopvec"``, differentiated by Dr.Jit's AD: the GPU path).
-
-``small()`` fits 2 CPU cores: l = 4, d = 8, N_cf 15 -> 8 -> 8 with a skip connection
-(``cf_residual``: f'^(i) = f^(i) + N_cf(f^(i), c_i), the correction starting at zero, so that
-8 ReLUs need not carry every feature channel), a 32 -> 16 -> 16 -> 4 radiance
-network (1,068 weights in all; ``fit pva --hidden 32 32`` gives the 2,444-weight network of
-the measured comparison) in plain Dr.Jit arithmetic with the hand-written fused
-backward (``mlp_backend="fused"``), N_feat with the image skip (full-resolution features that
-keep each pixel's colour, see :mod:`pica_mi.pva.networks`), 64 samples per ray, and densities
-scaled by 10 (``sigma = 10 softplus(raw)``: with Adam's bounded steps an unscaled density needs
-thousands of steps to make a head opaque, and the network meanwhile learns to see the background through it),
-starting low (raw bias -4, sigma 0.18): a volume that starts as fog is first cleared
-everywhere, and once every ray is transparent no colour gradient is left to bring the head
-back.
-
-``cf_depth`` (off in both; ``fit pva --cf-depth on``) is an extension beyond the paper: N_cf
-also reads the point's depth along each conditioning view's axis.
+The field and volume configurations are the shared volume package's
+(:mod:`pica_mi.volume.config`); this file adds what training on a corpus needs. Frozen
+dataclasses, validated once: ``dataclasses.replace`` derives a variant.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from dataclasses import field as _default
 
-from pica_mi.pva.encoding import encoded_size
-from pica_mi.pva.mlp import MLPSpec
+from pica_mi.volume.config import GlobalCodeFieldConfig, PixelAlignedFieldConfig, VolumeConfig
 
-AGGREGATIONS = ("concat", "mean", "camera_summarized")
-MLP_BACKENDS = ("fused", "coopvec")
-DENSITY_ACTIVATIONS = ("softplus", "relu")
-
-#: camera information of N_cf: rotation quaternion (4) and position (3)
-CAMERA_CODE_SIZE = 7
-
-
-@dataclass
-class PVAFieldConfig:
-    """The pixel-aligned radiance field N(phi(X), f_X) -> (c, sigma)."""
-
-    n_views: int = 2                   # conditioning views (``concat`` needs exactly this many)
-    feature_channels: int = 8          # d: channels of each conditioning view's feature map
-    aggregation: str = "camera_summarized"
-    cf_hidden: tuple = (8,)            # N_cf hidden widths
-    cf_out: int = 8                    # d': camera-summarized feature size
-    cf_residual: bool = False          # f'^(i) = f^(i) + N_cf(f^(i), c_i), N_cf starting at 0
-    cf_depth: bool = False             # N_cf also reads X's depth along view i (an extension)
-    n_frequencies: int = 4             # l of phi
-    include_input: bool = False        # phi also carries X (NeRF's code); PVA's 6 l does not
-    view_dependent: bool = False       # eq. 2 has no view direction; True adds phi_dir(d)
-    n_dir_frequencies: int = 4
-    hidden: tuple = (16, 16)           # radiance network hidden widths (ReLU)
-    skips: tuple = ()                  # hidden layers that read [h, input] (NeRF: (5,))
-    density_activation: str = "softplus"
-    density_bias: float = 0.0          # added to the raw density before the activation
-    density_scale: float = 1.0         # sigma = scale * activation(raw + bias)
-    density_init: float = 0.0          # initial bias of the raw density output (no kernel change)
-    mlp_backend: str = "fused"
-
-    def __post_init__(self):
-        self.cf_hidden, self.hidden, self.skips = (tuple(self.cf_hidden), tuple(self.hidden),
-                                                   tuple(self.skips))
-        if self.aggregation not in AGGREGATIONS:
-            raise ValueError(f"aggregation must be one of {AGGREGATIONS}, got {self.aggregation!r}")
-        if self.mlp_backend not in MLP_BACKENDS:
-            raise ValueError(f"mlp_backend must be one of {MLP_BACKENDS}, got {self.mlp_backend!r}")
-        if self.density_activation not in DENSITY_ACTIVATIONS:
-            raise ValueError(f"density_activation must be one of {DENSITY_ACTIVATIONS}")
-        if self.n_views < 1 or self.feature_channels < 1:
-            raise ValueError("n_views and feature_channels must be >= 1")
-        if self.cf_depth and self.aggregation != "camera_summarized":
-            raise ValueError("cf_depth feeds N_cf: it needs camera_summarized aggregation, "
-                             f"not {self.aggregation!r}")
-        if self.cf_residual and self.cf_out != self.feature_channels:
-            raise ValueError(f"a residual N_cf keeps the feature size: cf_out ({self.cf_out}) "
-                             f"must equal feature_channels ({self.feature_channels})")
-
-    @classmethod
-    def paper(cls) -> PVAFieldConfig:
-        return cls(n_views=2, feature_channels=64, aggregation="camera_summarized",
-                   cf_hidden=(128,), cf_out=64, n_frequencies=10, hidden=(256,) * 8,
-                   skips=(5,), mlp_backend="coopvec")
-
-    @classmethod
-    def small(cls) -> PVAFieldConfig:
-        return cls(density_scale=10.0, density_init=-4.0, cf_residual=True)
-
-    @property
-    def feature_size(self) -> int:
-        """Size of the aggregated feature f_X."""
-        if self.aggregation == "concat":
-            return self.n_views * self.feature_channels
-        if self.aggregation == "mean":
-            return self.feature_channels
-        return self.cf_out
-
-    @property
-    def position_size(self) -> int:
-        return encoded_size(self.n_frequencies, self.include_input)
-
-    @property
-    def direction_size(self) -> int:
-        return encoded_size(self.n_dir_frequencies) if self.view_dependent else 0
-
-    def radiance_spec(self) -> MLPSpec:
-        """N: [phi(X), f_X, (phi_dir(d))] -> (r, g, b, raw density)."""
-        n_in = self.position_size + self.feature_size + self.direction_size
-        return MLPSpec(n_in, self.hidden, 4, self.skips)
-
-    def cf_spec(self) -> MLPSpec | None:
-        """N_cf: [f^(i), quaternion, position(, depth)] -> f'^(i) (camera_summarized only)."""
-        if self.aggregation != "camera_summarized":
-            return None
-        n_in = self.feature_channels + CAMERA_CODE_SIZE + (1 if self.cf_depth else 0)
-        return MLPSpec(n_in, self.cf_hidden, self.cf_out)
-
-    @property
-    def n_weights(self) -> int:
-        cf = self.cf_spec()
-        return self.radiance_spec().n_weights + (cf.n_weights if cf else 0)
-
-
-@dataclass
-class GlobalCodeFieldConfig:
-    """cNeRF: NeRF conditioned on one global code vector (PVA section 4.2)."""
-
-    code_size: int = 8
-    n_frequencies: int = 4
-    include_input: bool = False
-    hidden: tuple = (16, 16)
-    skips: tuple = ()
-    density_activation: str = "softplus"
-    density_bias: float = 0.0
-    density_scale: float = 1.0
-    density_init: float = 0.0
-    mlp_backend: str = "fused"
-
-    def __post_init__(self):
-        self.hidden, self.skips = tuple(self.hidden), tuple(self.skips)
-        if self.mlp_backend not in MLP_BACKENDS:
-            raise ValueError(f"mlp_backend must be one of {MLP_BACKENDS}, got {self.mlp_backend!r}")
-        if self.density_activation not in DENSITY_ACTIVATIONS:
-            raise ValueError(f"density_activation must be one of {DENSITY_ACTIVATIONS}")
-
-    @classmethod
-    def paper(cls) -> GlobalCodeFieldConfig:
-        return cls(code_size=64, n_frequencies=10, hidden=(256,) * 8, skips=(5,),
-                   mlp_backend="coopvec")
-
-    @classmethod
-    def small(cls) -> GlobalCodeFieldConfig:
-        return cls(density_scale=10.0, density_init=-4.0)
-
-    def radiance_spec(self) -> MLPSpec:
-        n_in = encoded_size(self.n_frequencies, self.include_input) + self.code_size
-        return MLPSpec(n_in, self.hidden, 4, self.skips)
-
-
-@dataclass
-class VolumeConfig:
-    """The volume and its sampling. Head-local millimetres map to the volume's [-1, 1]^3 by
-    ``X = (x_head - center_mm) / half_extent_mm``; densities are per unit of that length."""
-
-    n_samples: int = 128               # n_s, stratified along each ray's span inside the cube
-    center_mm: tuple = (0.0, 0.0, 0.0)
-    half_extent_mm: float = 160.0
-    stratified: bool = True            # seeded jitter inside each bin; False: bin centres
-    min_transmittance: float = 0.0     # > 0: stop a ray once its transmittance drops below
-
-    @classmethod
-    def paper(cls) -> VolumeConfig:
-        return cls(n_samples=128)
-
-    @classmethod
-    def small(cls) -> VolumeConfig:
-        return cls(n_samples=64)
-
-
-@dataclass
-class PVAConfig:
-    field: PVAFieldConfig = _default(default_factory=PVAFieldConfig.small)
-    volume: VolumeConfig = _default(default_factory=VolumeConfig.small)
-
-    @classmethod
-    def paper(cls) -> PVAConfig:
-        return cls(PVAFieldConfig.paper(), VolumeConfig.paper())
-
-    @classmethod
-    def small(cls) -> PVAConfig:
-        return cls(PVAFieldConfig.small(), VolumeConfig.small())
-
-
+#: the model a run trains: PVA (pixel-aligned features) or the cNeRF baseline (a global code)
 MODELS = ("pva", "cnerf")
 
 
-@dataclass
+@dataclass(frozen=True)
 class PVARunConfig:
     """Everything a PVA (or cNeRF baseline) fit on a multi-identity corpus is made of.
 
@@ -213,7 +28,7 @@ class PVARunConfig:
 
     name: str = "small"
     model: str = "pva"                              # pva, or the cnerf baseline
-    field: PVAFieldConfig = _default(default_factory=PVAFieldConfig.small)
+    field: PixelAlignedFieldConfig = _default(default_factory=PixelAlignedFieldConfig.small)
     cnerf: GlobalCodeFieldConfig = _default(default_factory=GlobalCodeFieldConfig.small)
     volume: VolumeConfig = _default(default_factory=VolumeConfig.small)
     features: dict = _default(default_factory=lambda: {"kind": "shallow",
@@ -233,19 +48,31 @@ class PVARunConfig:
     n_heldout_segments: int = 1
 
     def __post_init__(self):
-        self.encoder_channels = tuple(self.encoder_channels)
-        self.train_views = tuple(int(v) for v in self.train_views)
+        object.__setattr__(self, "encoder_channels", tuple(self.encoder_channels))
+        object.__setattr__(self, "train_views", tuple(int(v) for v in self.train_views))
         if self.model not in MODELS:
             raise ValueError(f"PVA model must be one of {MODELS}, got {self.model!r}")
         if self.batch_size < 1 or self.ray_grid < 1:
             raise ValueError("batch_size and ray_grid must be >= 1")
+        if self.iters < 1:
+            raise ValueError(f"iters must be >= 1, got {self.iters}")
         if not self.train_views or min(self.train_views) < 1:
             raise ValueError(f"train_views must be counts >= 1, got {self.train_views}")
         if max(self.train_views) > self.conditioning_pool:
             raise ValueError(f"train_views {self.train_views} exceed the conditioning pool "
                              f"({self.conditioning_pool} cameras)")
         if self.model == "pva" and self.field.aggregation == "concat":
-            self.train_views = (self.field.n_views,)
+            object.__setattr__(self, "train_views", (self.field.n_views,))
+
+    @property
+    def field_kind(self) -> str:
+        """The registered field kind this run's model renders (:mod:`pica_mi.volume.kinds`)."""
+        return "pixel_aligned" if self.model == "pva" else "global_code"
+
+    @property
+    def field_config(self):
+        """The configuration of :attr:`field_kind`'s field."""
+        return self.field if self.model == "pva" else self.cnerf
 
     @property
     def feature_config(self):
@@ -253,6 +80,29 @@ class PVARunConfig:
 
         return FeatureExtractorConfig(**{**self.features,
                                          "out_channels": self.field.feature_channels})
+
+    def with_networks(self, hidden: tuple | None = None, frequencies: int | None = None,
+                      **field_options) -> PVARunConfig:
+        """A copy whose radiance networks (PVA's and cNeRF's alike) have ``hidden`` widths and
+        ``frequencies`` l, and whose pixel-aligned field takes ``field_options``."""
+        field, cnerf = self.field, self.cnerf
+        if hidden is not None:
+            hidden = tuple(int(h) for h in hidden)
+            if not hidden or min(hidden) < 1:
+                raise ValueError(f"hidden widths must be >= 1, got {list(hidden)}")
+            skips = {}
+            if max(field.skips + cnerf.skips, default=0) >= len(hidden):
+                skips = {"skips": ()}
+            field = replace(field, hidden=hidden, **skips)
+            cnerf = replace(cnerf, hidden=hidden, **skips)
+        if frequencies is not None:
+            if frequencies < 1:
+                raise ValueError(f"frequencies must be >= 1, got {frequencies}")
+            field = replace(field, n_frequencies=frequencies)
+            cnerf = replace(cnerf, n_frequencies=frequencies)
+        if field_options:
+            field = replace(field, **field_options)
+        return replace(self, field=field, cnerf=cnerf)
 
     def to_json(self) -> dict:
         from dataclasses import asdict
@@ -262,7 +112,7 @@ class PVARunConfig:
     @classmethod
     def from_json(cls, d: dict) -> PVARunConfig:
         d = dict(d)
-        d["field"] = PVAFieldConfig(**d["field"])
+        d["field"] = PixelAlignedFieldConfig(**d["field"])
         d["cnerf"] = GlobalCodeFieldConfig(**d["cnerf"])
         d["volume"] = VolumeConfig(**{k: tuple(v) if isinstance(v, list) else v
                                       for k, v in d["volume"].items()})
@@ -274,21 +124,22 @@ def run_config(name: str, model: str = "pva", aggregation: str | None = None,
                ) -> PVARunConfig:
     """``small`` (2 CPU cores) or ``paper`` (section 4.1 sizes), for ``model`` pva or cnerf."""
     if name == "small":
-        cfg = PVARunConfig(name="small", model=model)
+        cfg = dict(name="small", model=model)
     elif name == "paper":
-        cfg = PVARunConfig(name="paper", model=model, field=PVAFieldConfig.paper(),
-                           cnerf=GlobalCodeFieldConfig.paper(), volume=VolumeConfig.paper(),
-                           features={"kind": "shallow", "channels": [64, 128, 256]},
-                           encoder_channels=(64, 128, 256, 256), train_views=(2,),
-                           iters=200000, lr=5e-4, lr_final=1.0)
+        cfg = dict(name="paper", model=model, field=PixelAlignedFieldConfig.paper(),
+                   cnerf=GlobalCodeFieldConfig.paper(), volume=VolumeConfig.paper(),
+                   features={"kind": "shallow", "channels": [64, 128, 256]},
+                   encoder_channels=(64, 128, 256, 256), train_views=(2,),
+                   iters=200000, lr=5e-4, lr_final=1.0)
     else:
         raise ValueError(f"unknown PVA config '{name}'; choose small or paper")
+    field = cfg.get("field") or PixelAlignedFieldConfig.small()
     if aggregation is not None:
-        cfg.field.aggregation = aggregation
-        cfg.field.__post_init__()
+        cfg["field"] = replace(field, aggregation=aggregation)
+    features = dict(cfg.get("features") or PVARunConfig.__dataclass_fields__["features"]
+                    .default_factory())
     if feature_net is not None:
-        cfg.features = {**cfg.features, "kind": feature_net}
+        features["kind"] = feature_net
     if image_skip is not None:
-        cfg.features = {**cfg.features, "image_skip": bool(image_skip)}
-    cfg.__post_init__()
-    return cfg
+        features["image_skip"] = bool(image_skip)
+    return PVARunConfig(**cfg, features=features)

@@ -58,13 +58,18 @@ class PVASplits:
     extra: dict = field(default_factory=dict)
 
     def save(self, path) -> None:
-        atomic_write_text(Path(path), json.dumps(asdict(self), indent=1))
+        from pica_mi.train.splits import split_meanings
+
+        atomic_write_text(Path(path), json.dumps(
+            {**asdict(self), "split_meanings": split_meanings(PVA_SPLITS)}, indent=1))
 
     @classmethod
     def load(cls, path) -> PVASplits:
         path = Path(path)
         try:
             data = json.loads(path.read_text(encoding="utf-8"))
+            if isinstance(data, dict):
+                data.pop("split_meanings", None)
             return cls(**data)
         except FileNotFoundError:
             raise FileNotFoundError(f"{path}: missing") from None
@@ -293,10 +298,10 @@ class PVADataManager:
                 sp.heldout_cameras
         elif split == "heldout-cameras":
             ids, segs, cams = sp.train_identities, sp.train_segments, sp.heldout_cameras
-        elif split == "heldout-expressions":
-            ids, segs, cams = sp.train_identities, sp.heldout_segments, sp.heldout_cameras
-        elif split == "train":
-            ids, segs = sp.train_identities, sp.train_segments
+        elif split in ("heldout-expressions", "train"):
+            ids = sp.train_identities
+            segs = sp.heldout_segments if split == "heldout-expressions" else sp.train_segments
+            # training cameras outside the conditioning pool: four of them, rendered per frame
             cams = [c for c in sp.train_cameras if c not in sp.conditioning_cameras][:4]
         else:
             raise ValueError(f"unknown split '{split}'; choose one of {', '.join(PVA_SPLITS)}")

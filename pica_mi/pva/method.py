@@ -12,13 +12,49 @@ import numpy as np
 import torch
 from torch import nn
 
+from dataclasses import dataclass
+from typing import Callable
+
 from pica_mi.pva.config import PVARunConfig
 from pica_mi.pva.datamanager import PVADataManager, Sample
-from pica_mi.pva.global_code import GlobalCodeField, GlobalCodeParams
 from pica_mi.pva.networks import BackgroundModel, ColourCorrection, FeatureExtractor, ImageEncoder
-from pica_mi.pva.pixel_aligned import PixelAlignedField, PixelAlignedParams
-from pica_mi.pva.renderer import VolumeRenderer, global_code_inputs, pixel_aligned_inputs
 from pica_mi.train import distributed as dist
+from pica_mi.volume import field_kind
+from pica_mi.volume.renderer import VolumeRenderer
+
+
+@dataclass(frozen=True)
+class ModelKind:
+    """How one of PVA's models conditions its field on the input images.
+
+    ``network`` is the attribute of :class:`PVAModel` holding the conditioning network (its
+    name is part of every checkpoint's keys), ``build(cfg)`` makes that network, and
+    ``inputs(model, images, cameras, head_pose, cfg)`` turns ``images`` (n, 3, H, W) taken by
+    ``cameras`` at ``head_pose`` into the field kind's renderer inputs."""
+
+    network: str
+    build: Callable
+    inputs: Callable
+    trains_field_code: bool = True
+
+
+def _pixel_aligned_inputs(model, images, cameras, head_pose, cfg):
+    features = model.features(images)
+    return field_kind("pixel_aligned").inputs(model.field, features, cameras, head_pose,
+                                              cfg.volume)
+
+
+def _global_code_inputs(model, images, cameras, head_pose, cfg):
+    return field_kind("global_code").inputs(model.field, model.encoder(images))
+
+
+MODEL_KINDS = {
+    "pva": ModelKind("features", lambda cfg: FeatureExtractor(cfg.feature_config),
+                     _pixel_aligned_inputs),
+    "cnerf": ModelKind("encoder",
+                       lambda cfg: ImageEncoder(cfg.cnerf.code_size, cfg.encoder_channels),
+                       _global_code_inputs, trains_field_code=False),  # the encoder gives it
+}
 
 
 class PVAModel(nn.Module):
@@ -29,13 +65,11 @@ class PVAModel(nn.Module):
                  observed: torch.Tensor | None = None):
         super().__init__()
         self.kind = cfg.model
-        if cfg.model == "pva":
-            self.field = PixelAlignedParams(cfg.field)
-            self.features = FeatureExtractor(cfg.feature_config)
-        else:
-            self.field = GlobalCodeParams(cfg.cnerf)
-            self.field.code.requires_grad_(False)  # the code comes from the encoder
-            self.encoder = ImageEncoder(cfg.cnerf.code_size, cfg.encoder_channels)
+        kind = MODEL_KINDS[cfg.model]
+        self.field = field_kind(cfg.field_kind).params(cfg.field_config)
+        if not kind.trains_field_code:
+            self.field.code.requires_grad_(False)
+        setattr(self, kind.network, kind.build(cfg))
         self.background = BackgroundModel(initial_backgrounds, observed,
                                           cfg.background_residual_scale)
         self.colour = ColourCorrection(initial_backgrounds.shape[0])
@@ -69,13 +103,10 @@ class PVAMethod:
             observed = torch.ones(len(self.data.camera_ids), 1, H, W)
         self.model = PVAModel(cfg, initial, observed)
         cam0 = self.data.cameras[self.data.camera_ids[0]]
-        if cfg.model == "pva":
-            self.renderer = VolumeRenderer(lambda: PixelAlignedField(cfg.field), cfg.volume, cam0)
-        else:
-            self.renderer = VolumeRenderer(lambda: GlobalCodeField(cfg.cnerf), cfg.volume, cam0)
+        kind = field_kind(cfg.field_kind)
+        self._make_field = lambda: kind.field(cfg.field_config)
+        self.renderer = VolumeRenderer(self._make_field, cfg.volume, cam0)
         self.samples_per_step = cfg.batch_size * cfg.ray_grid ** 2
-        self._make_field = (lambda: PixelAlignedField(cfg.field)) if cfg.model == "pva" else \
-            (lambda: GlobalCodeField(cfg.cnerf))
         self._depth_renderers: dict = {}
 
     def depth_renderer(self, camera) -> VolumeRenderer:
@@ -96,11 +127,8 @@ class PVAMethod:
             images = d.conditioning_images(sample)
             cameras = [d.cameras[c] for c in sample.conditioning]
             head_pose = d.head_pose(sample.identity, sample.segment, sample.frame)
-        if self.cfg.model == "pva":
-            feats = self.model.features(images)
-            return pixel_aligned_inputs(self.model.field, feats, cameras, head_pose,
-                                        self.cfg.volume)
-        return global_code_inputs(self.model.field, self.model.encoder(images))
+        return MODEL_KINDS[self.cfg.model].inputs(self.model, images, cameras, head_pose,
+                                                  self.cfg)
 
     def render(self, target_camera, head_pose, inputs, pixels=None, seed: int = 0,
                slot: int = 0, camera_index: int | None = None,

@@ -11,6 +11,7 @@
 from __future__ import annotations
 
 import json
+from dataclasses import replace
 from pathlib import Path
 
 import torch
@@ -49,10 +50,10 @@ def create_run(corpus_dir, run_dir, cfg: PVARunConfig, seed: int = 0,
         if max(cfg.train_views) > len(splits.conditioning_cameras):
             raise ValueError(f"train_views {cfg.train_views} exceed the splits' conditioning "
                              f"pool ({len(splits.conditioning_cameras)} cameras)")
-        cfg.n_heldout_identities = len(splits.heldout_identities)
-        cfg.n_heldout_cameras = len(splits.heldout_cameras)
-        cfg.n_heldout_segments = len(splits.heldout_segments)
-        cfg.conditioning_pool = len(splits.conditioning_cameras)
+        cfg = replace(cfg, n_heldout_identities=len(splits.heldout_identities),
+                      n_heldout_cameras=len(splits.heldout_cameras),
+                      n_heldout_segments=len(splits.heldout_segments),
+                      conditioning_pool=len(splits.conditioning_cameras))
     torch.manual_seed(seed)
     method = PVAMethod(root, splits, cfg, progress=progress)  # reads the corpus: fail first
     run_dir.mkdir(parents=True, exist_ok=True)
@@ -78,7 +79,7 @@ def open_run(run_dir, corpus_dir=None, load_weights: bool = True,
     if n_samples is not None:
         if n_samples < 1:
             raise ValueError(f"samples per ray must be >= 1, got {n_samples}")
-        cfg.volume.n_samples = int(n_samples)
+        cfg = replace(cfg, volume=replace(cfg.volume, n_samples=int(n_samples)))
     corpus = corpus_dir or info.get("corpus")
     if not isinstance(corpus, str):
         raise ValueError(f"{run_dir / RUN_FILE}: no 'corpus' path (give --corpus)")
@@ -91,6 +92,14 @@ def open_run(run_dir, corpus_dir=None, load_weights: bool = True,
     return method
 
 
+def check_views(method: PVAMethod, n_views: int) -> None:
+    """ValueError when a run that concatenates a fixed number of views is asked for another."""
+    if method.cfg.model == "pva" and method.cfg.field.aggregation == "concat" and \
+            n_views != method.cfg.field.n_views:
+        raise ValueError(f"this run concatenates exactly {method.cfg.field.n_views} views; "
+                         f"--views {n_views} is not possible")
+
+
 def evaluate(method: PVAMethod, split: str, n_views: int = 2, max_images: int | None = None,
              grid_path=None, progress: bool = True, lpips: str | None = "alex"
              ) -> tuple[dict, list]:
@@ -99,41 +108,13 @@ def evaluate(method: PVAMethod, split: str, n_views: int = 2, max_images: int | 
     MSE over the head mask, and ``mse_silhouette`` / ``mse_head`` / ``mse_background``, the
     shares of the whole-image MSE within 2 pixels of the head's outline, inside it and
     outside it: :func:`pica_mi.metrics.mse_regions`) and the per-image list; an image grid
-    of a few samples when ``grid_path`` is given."""
-    from tqdm.auto import tqdm
+    of a few samples when ``grid_path`` is given (:func:`pica_mi.methods.evaluate`)."""
+    from types import SimpleNamespace
 
-    from pica_mi.metrics import MetricsAccumulator, evenly_spaced, image_grid
-    from pica_mi.metrics.image_metrics import mse_255, mse_regions
+    from pica_mi import methods
 
-    if split not in PVA_SPLITS:
-        raise ValueError(f"unknown split '{split}'; choose one of {', '.join(PVA_SPLITS)}")
-    if method.cfg.model == "pva" and method.cfg.field.aggregation == "concat" and \
-            n_views != method.cfg.field.n_views:
-        raise ValueError(f"this run concatenates exactly {method.cfg.field.n_views} views; "
-                         f"--views {n_views} is not possible")
-    samples = method.data.samples_of(split, n_views)
-    if not samples:
-        raise ValueError(f"split {split} has no images in this run")
-    samples = evenly_spaced(samples, max_images)
-    acc = MetricsAccumulator(lpips=lpips)
-    rows, labels = [], []
-    pick = {int(k * len(samples) / 4) for k in range(4)}
-    for k, s in enumerate(tqdm(samples, desc=f"eval {split} ({n_views} views)",
-                               disable=not progress)):
-        p = method.predict(s)
-        extra = {}
-        if p["mask"] is not None:
-            extra["mse_face"] = mse_255(p["rgb"], p["gt"], p["mask"])
-            for region, v in mse_regions(p["rgb"], p["gt"], p["mask"]).items():
-                extra[f"mse_{region}"] = v
-        acc.add(f"{s.identity}/{s.segment}/{s.frame}/{s.target}", p["rgb"], p["gt"],
-                identity=s.identity, segment=s.segment, frame=s.frame, camera=s.target, **extra)
-        if k in pick:
-            rows.append((p["gt"], p["rgb"]))
-            labels.append(f"{s.identity} {s.segment} cam {s.target}")
-    if grid_path is not None:
-        image_grid(rows, grid_path, labels=labels,
-                   title=f"{method.cfg.model.upper()}, {split}, {n_views} views")
-    summary = acc.summary()
-    summary["views"] = n_views
-    return summary, acc.per_image()
+    spec = methods.get("pva")
+    args = SimpleNamespace(views=n_views)
+    summary, per_image = methods.evaluate(spec, method, split, args, max_images, grid_path,
+                                          progress, lpips)
+    return {**summary, "views": n_views}, per_image

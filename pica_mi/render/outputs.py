@@ -42,3 +42,21 @@ def write_animation(path: Path, images, fps: float = 12.0) -> Path:
         else:
             raise ValueError(f"{path}: animations are .gif or .mp4")
     return path
+
+
+def parse_formats(text: str) -> list[str]:
+    """``png,gif`` -> ['png', 'gif']; ValueError on an unknown format."""
+    formats = [f.strip() for f in text.split(",") if f.strip()]
+    bad = [f for f in formats if f not in ("png", "exr", "gif", "mp4")]
+    if bad:
+        raise ValueError(f"unknown output format(s) {bad}; choose from png, exr, gif, mp4")
+    return formats
+
+
+def write_outputs(out, names, images, formats, animation_name, fps) -> list:
+    """One file per view and format (png, exr) and one animation per format (gif, mp4)."""
+    written = write_views(out, names, images, [f for f in formats if f in ("png", "exr")])
+    for fmt in ("gif", "mp4"):
+        if fmt in formats:
+            written.append(write_animation(out / f"{animation_name}.{fmt}", images, fps=fps))
+    return written

@@ -1,10 +1,19 @@
-"""Train / held-out splits of a capture: held-out cameras and held-out expression segments.
+"""The splits vocabulary of every method, and the train / held-out splits of one capture.
 
-Three evaluation splits (:data:`SPLIT_NAMES`):
+:data:`SPLIT_VOCABULARY` names each evaluation split once, with its meaning; a method offers
+some of them (``MethodSpec.splits``) and writes their meanings into its run's ``splits.json``
+(``split_meanings``), so a reader of a run folder knows what each split holds:
 
-* ``train``: train cameras x train segments;
-* ``heldout-cameras``: held-out cameras x train segments (novel views of seen expressions);
-* ``heldout-expressions``: train cameras x held-out segments (unseen expressions, seen views).
+* ``train``: training cameras x training segments (of the people trained on);
+* ``heldout-cameras``: cameras never trained on x training segments (novel views of seen
+  expressions);
+* ``heldout-expressions``: training cameras x segments never trained on (unseen expressions
+  from seen views);
+* ``unseen-identities``: people never trained on, at held-out cameras, every segment.
+
+:class:`Splits` / :func:`make_splits` are the cameras-and-segments splits of one capture
+(PiCA); a multi-person corpus adds identities and a conditioning pool
+(:class:`pica_mi.pva.datamanager.PVASplits`).
 """
 from __future__ import annotations
 
@@ -18,7 +27,25 @@ import numpy as np
 
 from pica_mi.io import atomic_write_text
 
+SPLIT_VOCABULARY = {
+    "train": "training cameras x training segments, of the people trained on",
+    "heldout-cameras": "cameras never trained on x training segments (novel views of seen "
+                       "expressions)",
+    "heldout-expressions": "training cameras x segments never trained on (unseen expressions "
+                           "from seen views)",
+    "unseen-identities": "people never trained on, at held-out cameras, every segment",
+}
 SPLIT_NAMES = ("train", "heldout-cameras", "heldout-expressions")
+
+
+def split_meanings(names) -> dict[str, str]:
+    """``{name: meaning}`` of the given split names (ValueError for a name not in the
+    vocabulary)."""
+    unknown = [n for n in names if n not in SPLIT_VOCABULARY]
+    if unknown:
+        raise ValueError(f"splits {unknown} are not in the vocabulary "
+                         f"({', '.join(SPLIT_VOCABULARY)})")
+    return {n: SPLIT_VOCABULARY[n] for n in names}
 _LIST_FIELDS = ("train_cameras", "heldout_cameras", "train_segments", "heldout_segments")
 
 
@@ -57,7 +84,8 @@ class Splits:
         raise ValueError(f"unknown split {name!r}; valid: {', '.join(SPLIT_NAMES)}")
 
     def to_dict(self) -> dict:
-        return {**{k: list(getattr(self, k)) for k in _LIST_FIELDS}, "extra": dict(self.extra)}
+        return {**{k: list(getattr(self, k)) for k in _LIST_FIELDS}, "extra": dict(self.extra),
+                "split_meanings": split_meanings(SPLIT_NAMES)}
 
     def save(self, path: str | os.PathLike) -> Path:
         """Write the splits as JSON, atomically; returns the path."""

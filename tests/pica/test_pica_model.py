@@ -2,6 +2,8 @@
 render round trip through the CLI on a tiny synthetic capture."""
 from __future__ import annotations
 
+import dataclasses
+
 import json
 
 import numpy as np
@@ -156,8 +158,7 @@ def test_every_parameter_gets_a_gradient(tiny_capture, variant_name):
 
     cap = Capture.open(tiny_capture)
     splits = make_splits(cap.camera_ids, list(cap.segments), 1, 1, seed=0)
-    cfg = small()
-    cfg.batch_size = 2
+    cfg = dataclasses.replace(small(), batch_size=2)
     torch.manual_seed(0)
     method = PiCAMethod(cap, splits, cfg)
     losses = method.training_step(1, np.random.default_rng(0))
@@ -234,8 +235,7 @@ def test_avatar_is_composited_over_the_background_plate(tiny_capture, variant_na
     assert np.isin(np.round(p["alpha"][~outside & ~inside] * 4), [1, 2, 3]).all()
     assert (~outside & ~inside).sum() > 10
 
-    cfg = small()
-    cfg.background = "black"
+    cfg = dataclasses.replace(small(), background="black")
     torch.manual_seed(0)
     black = PiCAMethod(cap, splits, cfg).predict(seg, frame, cam)
     assert np.abs(black["rgb"][outside]).max() == 0.0

@@ -22,21 +22,21 @@ HEAD_POSE = np.array([[0.9950042, 0.0, 0.0998334, 5.0],
 
 
 def tiny_field_config(aggregation="camera_summarized", **kw):
-    from pica_mi.pva.config import PVAFieldConfig
+    from pica_mi.volume.config import PixelAlignedFieldConfig
 
     args = {"n_views": 2, "feature_channels": 4, "aggregation": aggregation, "cf_hidden": (4,),
             "cf_out": 4, "n_frequencies": 2, "hidden": (8,)}
     args.update(kw)
-    return PVAFieldConfig(**args)
+    return PixelAlignedFieldConfig(**args)
 
 
 class PixelAlignedScene:
     """Everything one render of the pixel-aligned field needs, as torch leaves."""
 
     def __init__(self, cfg, n_samples=12, seed=0, fused=True, **volume):
-        from pica_mi.pva.config import VolumeConfig
-        from pica_mi.pva.pixel_aligned import PixelAlignedField, PixelAlignedParams
-        from pica_mi.pva.renderer import VolumeRenderer
+        from pica_mi.volume.config import VolumeConfig
+        from pica_mi.volume.pixel_aligned import PixelAlignedField, PixelAlignedParams
+        from pica_mi.volume.renderer import VolumeRenderer
 
         torch.manual_seed(seed)
         self.cfg = cfg
@@ -70,7 +70,7 @@ class PixelAlignedScene:
                               for t in ts]) for k, ts in self.leaves().items()}
 
     def render(self, seed=3, pixels=None, slot=0, features=None):
-        from pica_mi.pva.renderer import pixel_aligned_inputs
+        from pica_mi.volume.pixel_aligned import pixel_aligned_inputs
 
         diff, const = pixel_aligned_inputs(self.params, self.features if features is None
                                            else features, self.conds, self.pose, self.volume)
@@ -78,13 +78,13 @@ class PixelAlignedScene:
                                     self.gain, self.bias, pixels=pixels, seed=seed, slot=slot)
 
     def reference(self, seed=3, pixels=None):
-        from pica_mi.pva.cameras import camera_rays
-        from pica_mi.pva.reference_torch import (
+        from pica_mi.volume.cameras import camera_rays
+        from pica_mi.volume.reference_torch import (
             pixel_aligned_field_torch,
             render_rays_torch,
         )
-        from pica_mi.pva.renderer import pixel_aligned_inputs
-        from pica_mi.pva.sampling import jitter_numpy
+        from pica_mi.volume.pixel_aligned import pixel_aligned_inputs
+        from pica_mi.volume.sampling import jitter_numpy
 
         pix = np.arange(W * H) if pixels is None else np.asarray(pixels)
         _, const = pixel_aligned_inputs(self.params, self.features, self.conds, self.pose,

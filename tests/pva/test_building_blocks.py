@@ -13,7 +13,7 @@ def test_positional_encoding_matches_torch(variant):
     import drjit as dr
     import mitsuba as mi
 
-    from pica_mi.pva.encoding import encode_drjit, encode_torch, encoded_size
+    from pica_mi.volume.encoding import encode_drjit, encode_torch, encoded_size
 
     x = np.random.default_rng(0).uniform(-1, 1, (50, 3)).astype(np.float32)
     ours = encode_drjit([mi.Float(x[:, k]) for k in range(3)], 5, include_input=True)
@@ -30,13 +30,8 @@ def test_fused_mlp_adjoint_matches_autograd(variant):
     import drjit as dr
     import mitsuba as mi
 
-    from pica_mi.pva.mlp import (
-        MLPParams,
-        MLPSpec,
-        backward,
-        forward,
-        weights_as_scalars,
-    )
+    from pica_mi.drjit_util import weights_as_scalars
+    from pica_mi.volume.mlp import MLPParams, MLPSpec, backward, forward
 
     spec = MLPSpec(5, (6, 4, 3), 2, skips=(2,))
     torch.manual_seed(0)
@@ -68,14 +63,14 @@ def test_fused_mlp_adjoint_matches_autograd(variant):
 def test_volume_projection_follows_the_capture_cameras():
     """A volume point projects where Camera.project puts its world point, in the pixel frame
     of a feature map of another resolution (OpenCV pixel centres)."""
-    from pica_mi.pva.cameras import (
+    from pica_mi.volume.cameras import (
         camera_code,
         camera_rays,
         volume_projection,
         volume_to_world,
         world_to_volume,
     )
-    from pica_mi.pva.config import VolumeConfig
+    from pica_mi.volume.config import VolumeConfig
 
     vol = VolumeConfig(center_mm=(1.0, 20.0, -5.0), half_extent_mm=150.0)
     cam = ring_camera("c", 0.4, W=40, H=30)
@@ -94,19 +89,35 @@ def test_volume_projection_follows_the_capture_cameras():
     np.testing.assert_allclose(np.linalg.norm(d, axis=1), 1.0)
 
 
-def test_configurations():
-    from pica_mi.pva.config import GlobalCodeFieldConfig, PVAConfig, PVAFieldConfig
+def test_configurations_count_weights_and_validate_once():
+    """``n_weights`` is the parameter count the field really has; configurations are frozen,
+    and ``dataclasses.replace`` validates the new value."""
+    import dataclasses
 
-    small, paper = PVAFieldConfig.small(), PVAFieldConfig.paper()
-    assert small.n_weights == 1068 and small.mlp_backend == "fused" and small.cf_residual
-    assert not paper.cf_residual
-    assert paper.aggregation == "camera_summarized" and paper.mlp_backend == "coopvec"
-    assert paper.radiance_spec().n_in == 60 + 64 and paper.hidden == (256,) * 8
-    assert paper.cf_spec().n_in == 64 + 7
-    assert PVAConfig.paper().volume.n_samples == 128
-    assert GlobalCodeFieldConfig.paper().code_size == 64
+    from pica_mi.pva.config import run_config
+    from pica_mi.volume.config import PixelAlignedFieldConfig
+    from pica_mi.volume.pixel_aligned import PixelAlignedParams
+
+    for cfg in (PixelAlignedFieldConfig.small(),
+                PixelAlignedFieldConfig(aggregation="mean", hidden=(7, 5), skips=(1,)),
+                PixelAlignedFieldConfig(cf_depth=True, cf_hidden=(3,), cf_out=4)):
+        params = PixelAlignedParams(cfg)
+        assert cfg.n_weights == sum(p.numel() for p in params.parameters())
+        assert cfg.n_weights == params.flat_weights().numel()
+    small = PixelAlignedFieldConfig.small()
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        small.aggregation = "mean"
     with pytest.raises(ValueError, match="aggregation"):
-        PVAFieldConfig(aggregation="max")
+        dataclasses.replace(small, aggregation="max")
+    with pytest.raises(ValueError, match="cf_depth"):
+        dataclasses.replace(small, aggregation="mean", cf_depth=True)
+    concat = run_config("small", aggregation="concat")
+    assert concat.train_views == (concat.field.n_views,)
+    wide = run_config("small").with_networks(hidden=(32, 32), frequencies=6)
+    assert wide.field.hidden == wide.cnerf.hidden == (32, 32)
+    assert wide.field.n_frequencies == wide.cnerf.n_frequencies == 6
+    with pytest.raises(ValueError, match="hidden"):
+        run_config("small").with_networks(hidden=(0,))
 
 
 @pytest.mark.parametrize("kind", ["shallow", "unet", "hourglass"])

@@ -14,9 +14,9 @@ pytestmark = pytest.mark.usefixtures("variant")
 
 class CodeScene:
     def __init__(self, fused=True, mlp_backend="fused", n_samples=12):
-        from pica_mi.pva.config import GlobalCodeFieldConfig, VolumeConfig
-        from pica_mi.pva.global_code import GlobalCodeField, GlobalCodeParams
-        from pica_mi.pva.renderer import VolumeRenderer
+        from pica_mi.volume.config import GlobalCodeFieldConfig, VolumeConfig
+        from pica_mi.volume.global_code import GlobalCodeField, GlobalCodeParams
+        from pica_mi.volume.renderer import VolumeRenderer
 
         torch.manual_seed(2)
         self.cfg = GlobalCodeFieldConfig(code_size=3, n_frequencies=2, hidden=(8,),
@@ -32,19 +32,19 @@ class CodeScene:
                                        self.camera)
 
     def render(self, seed=5):
-        from pica_mi.pva.renderer import global_code_inputs
+        from pica_mi.volume.global_code import global_code_inputs
 
         diff, const = global_code_inputs(self.params)
         return self.renderer.render(self.camera, HEAD_POSE, diff, const,
                                     background=self.background, seed=seed)
 
     def reference(self, seed=5):
-        from pica_mi.pva.cameras import camera_rays
-        from pica_mi.pva.reference_torch import (
+        from pica_mi.volume.cameras import camera_rays
+        from pica_mi.volume.reference_torch import (
             global_code_field_torch,
             render_rays_torch,
         )
-        from pica_mi.pva.sampling import jitter_numpy
+        from pica_mi.volume.sampling import jitter_numpy
 
         o, d = camera_rays(self.camera, HEAD_POSE, self.volume)
         u = torch.tensor(jitter_numpy(np.arange(W * H), self.volume.n_samples, seed))

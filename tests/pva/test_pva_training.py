@@ -3,6 +3,8 @@ against finite differences through N_feat, the pixel-aligned field and the integ
 fit / eval / render / report from the command line, and bad input."""
 from __future__ import annotations
 
+import dataclasses
+
 import json
 
 import numpy as np
@@ -11,9 +13,10 @@ import torch
 
 
 def tiny_run_config(model="pva", aggregation="camera_summarized"):
-    from pica_mi.pva.config import GlobalCodeFieldConfig, PVAFieldConfig, PVARunConfig, VolumeConfig
+    from pica_mi.pva.config import PVARunConfig
+    from pica_mi.volume.config import GlobalCodeFieldConfig, PixelAlignedFieldConfig, VolumeConfig
 
-    field = PVAFieldConfig(feature_channels=4, aggregation=aggregation, cf_hidden=(4,), cf_out=4,
+    field = PixelAlignedFieldConfig(feature_channels=4, aggregation=aggregation, cf_hidden=(4,), cf_out=4,
                            cf_residual=True, n_frequencies=2, hidden=(8,))
     return PVARunConfig(name="tiny", model=model, field=field,
                         cnerf=GlobalCodeFieldConfig(code_size=4, n_frequencies=2, hidden=(8,)),
@@ -52,7 +55,7 @@ def tiny_runs(tiny_corpus, tmp_path_factory, variant_name):
 
 
 def test_splits_hold_out_identities_cameras_and_a_segment(tiny_corpus, variant):
-    from pica_mi.pva.datamanager import PVADataManager, read_corpus
+    from pica_mi.pva.datamanager import read_corpus
     from pica_mi.pva.run import create_run
 
     method = create_run(tiny_corpus, tiny_corpus.parent / "splits_run", tiny_run_config(),
@@ -70,7 +73,6 @@ def test_splits_hold_out_identities_cameras_and_a_segment(tiny_corpus, variant):
     unseen = method.data.samples_of("unseen-identities", 2)
     assert unseen and all(s.identity in sp.heldout_identities and s.target in sp.heldout_cameras
                           for s in unseen)
-    assert PVADataManager  # the module's public class
     # backgrounds: the estimate from the frames matches the rig's clean plate where the head
     # never is (the corners)
     cap = method.data.captures[sp.train_identities[0]]
@@ -105,7 +107,7 @@ def test_training_loss_gradient_matches_finite_differences(tiny_corpus, variant,
     from pica_mi.pva.run import create_run
 
     cfg = tiny_run_config(model)
-    cfg.volume.stratified = False
+    cfg = dataclasses.replace(cfg, volume=dataclasses.replace(cfg.volume, stratified=False))
     method = create_run(tiny_corpus, tiny_corpus.parent / f"fd_{model}", cfg, progress=False)
     # one fixed sample; the target camera must not be the reference (its gain is fixed)
     d = method.data

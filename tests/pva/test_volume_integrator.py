@@ -55,7 +55,7 @@ def test_gradients_match_torch_reference(aggregation, fused, extra, loss_weights
 
 def test_residual_camera_summary_starts_as_mean_pooling():
     """A new residual N_cf outputs zero: the same image as mean pooling with the same N."""
-    from pica_mi.pva.pixel_aligned import PixelAlignedParams
+    from pica_mi.volume.pixel_aligned import PixelAlignedParams
 
     mean = PixelAlignedScene(tiny_field_config("mean"))
     cs = PixelAlignedScene(tiny_field_config("camera_summarized", cf_residual=True))
@@ -75,8 +75,8 @@ def test_residual_camera_summary_starts_as_mean_pooling():
 def test_depth_input_of_n_cf_is_the_depth_along_each_view():
     """``cf_depth``: N_cf gets one more input, X's depth along each view's axis relative to the
     volume centre; it changes the image, and only camera_summarized can have it."""
-    from pica_mi.pva.reference_torch import view_depths_torch
-    from pica_mi.pva.renderer import pixel_aligned_inputs
+    from pica_mi.volume.reference_torch import view_depths_torch
+    from pica_mi.volume.pixel_aligned import pixel_aligned_inputs
 
     plain = tiny_field_config("camera_summarized", cf_residual=True)
     deep = tiny_field_config("camera_summarized", cf_residual=True, cf_depth=True)
@@ -219,7 +219,9 @@ def test_replay_memory_does_not_grow_with_samples():
     """Peak Dr.Jit memory of forward + backward at 8 and at 64 samples per ray: the replay
     keeps no sample, so 8x the samples must not need noticeably more memory."""
     import drjit as dr
+    import mitsuba as mi
 
+    backend = dr.JitBackend.CUDA if mi.variant().startswith("cuda") else dr.JitBackend.LLVM
     peaks = []
     for n in (8, 64):
         s = PixelAlignedScene(tiny_field_config("camera_summarized"), n_samples=n)
@@ -229,7 +231,7 @@ def test_replay_memory_does_not_grow_with_samples():
         dr.detail.malloc_clear_statistics()
         s.render().sum().backward()
         dr.sync_thread()
-        peaks.append(dr.detail.malloc_watermark(dr.JitBackend.LLVM))
+        peaks.append(dr.detail.malloc_watermark(backend))
     assert peaks[1] < 1.5 * peaks[0] + (1 << 20), peaks
 
 
@@ -273,7 +275,7 @@ def test_new_seeds_cameras_and_poses_reuse_the_kernels():
 def test_plugin_errors_are_clear():
     import mitsuba as mi
 
-    from pica_mi.pva.pixel_aligned import PixelAlignedField
+    from pica_mi.volume.pixel_aligned import PixelAlignedField
 
     scene = mi.load_dict({"type": "scene", "integrator": {"type": "pica_volume"},
                           "sensor": {"type": "perspective",
@@ -288,4 +290,3 @@ def test_plugin_errors_are_clear():
     params["integrator.field.weights"] = mi.Float([1.0, 2.0])
     with pytest.raises(ValueError, match="weights given"):
         params.update()
-    assert "n_samples" in type(integrator).__doc__ and "background" in type(integrator).__doc__

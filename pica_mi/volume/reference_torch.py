@@ -1,8 +1,8 @@
 """Plain PyTorch reference of PVA's fields and volume renderer (pixelNeRF style: project,
 ``grid_sample`` the feature maps, run the MLP on every sample, alpha-composite).
 
-It follows the same definitions as the Dr.Jit code (:mod:`pica_mi.pva.pixel_aligned`,
-:mod:`pica_mi.pva.global_code`, ``plugins/volume_integrator.py``) and autograd differentiates
+It follows the same definitions as the Dr.Jit code (:mod:`pica_mi.volume.pixel_aligned`,
+:mod:`pica_mi.volume.global_code`, ``plugins/volume_integrator.py``) and autograd differentiates
 everything, keeping every sample's activations: the reference for tests and benchmarks.
 """
 from __future__ import annotations
@@ -10,10 +10,10 @@ from __future__ import annotations
 import torch
 import torch.nn.functional as F
 
-from pica_mi.pva.aggregation import aggregate_torch
-from pica_mi.pva.encoding import encode_torch
-from pica_mi.pva.mlp import torch_forward
-from pica_mi.pva.sampling import box_span_torch, sample_positions_torch
+from pica_mi.volume.aggregation import aggregate_torch
+from pica_mi.volume.encoding import encode_torch
+from pica_mi.volume.mlp import torch_forward
+from pica_mi.volume.sampling import box_span_torch, sample_positions_torch
 
 
 def output_activations_torch(raw: torch.Tensor, density_activation: str, density_bias: float,

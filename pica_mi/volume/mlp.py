@@ -184,26 +184,6 @@ def backward(w: list, saved: list, delta: list, acc: list, spec: MLPSpec, offset
     return grad_x
 
 
-def weights_as_scalars(flat) -> list:
-    """The (P,) weights as P opaque width-1 Floats without AD: new values (every training
-    step) reuse the compiled kernels instead of being baked in as literals. Reads the array
-    back, so call it outside symbolic loops (the fields do when their parameters change)."""
-    import drjit as dr
-    import mitsuba as mi
-
-    return [dr.opaque(mi.Float, float(v)) for v in dr.detach(flat).numpy()]
-
-
-def weights_as_ad_scalars(flat) -> list:
-    """The (P,) weights as P width-1 Floats gathered from ``flat`` with AD attached (the
-    generic path: Dr.Jit's AD reduces their gradients)."""
-    import drjit as dr
-    import mitsuba as mi
-
-    n = dr.width(flat)
-    return [dr.gather(mi.Float, flat, k) for k in range(n)]
-
-
 # ----------------------------------------------------------------------------- CoopVec
 def coopvec_network(flat, spec: MLPSpec, offset: int = 0):
     """``drjit.nn`` evaluation of the network whose weights sit in ``flat`` (AD-tracked) at

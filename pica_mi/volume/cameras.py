@@ -20,7 +20,7 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from pica_mi.pva.config import VolumeConfig
+from pica_mi.volume.config import VolumeConfig
 
 
 def pose_matrix(head_pose) -> np.ndarray:

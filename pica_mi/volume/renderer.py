@@ -1,13 +1,11 @@
 """The bridge from PyTorch to the ``pica_volume`` integrator: one ``dr.wrap`` per render.
 
-:class:`VolumeRenderer` owns one Mitsuba scene per batch element (``slot``): the
-``pica_volume`` integrator with a field of its own and a sensor moved to whichever capture
-camera is rendered. Mitsuba replays the scene in the backward pass, so renders whose
-gradients are pending together need different slots (as for PiCA's raster path).
-
-:func:`pixel_aligned_inputs` turns the pixel-aligned field's torch parameters, the feature
-maps of the conditioning views (the feature extractor's output, (n, C, h, w)) and their
-cameras into the field's parameters; :func:`global_code_inputs` does the same for cNeRF.
+:class:`VolumeRenderer` owns one Mitsuba scene per batch element (a
+:class:`~pica_mi.render.slots.SlotPool`): the ``pica_volume`` integrator with a field of its
+own and a sensor moved to whichever capture camera is rendered. A field kind's
+``inputs`` function (:mod:`pica_mi.volume.kinds`) turns its torch parameters and
+conditioning into the ``(differentiable, constant)`` inputs :meth:`VolumeRenderer.render`
+takes.
 """
 from __future__ import annotations
 
@@ -16,31 +14,10 @@ from collections.abc import Callable
 import numpy as np
 import torch
 
-from pica_mi.pva.cameras import camera_code, volume_projection, world_to_volume
-from pica_mi.pva.config import VolumeConfig
 from pica_mi.render.sensors import move_perspective_sensor, sensor_dict
-
-
-def pixel_aligned_inputs(params, features: torch.Tensor, cond_cameras, cond_head_pose,
-                         volume: VolumeConfig):
-    """(differentiable torch inputs, constant numpy inputs) of a :class:`PixelAlignedField`.
-
-    ``params`` :class:`PixelAlignedParams`; ``features`` (n, C, h, w) from the conditioning
-    images of ``cond_cameras`` (n capture cameras) taken at head pose ``cond_head_pose``."""
-    n, _, h, w = features.shape
-    if len(cond_cameras) != n:
-        raise ValueError(f"{n} feature maps but {len(cond_cameras)} conditioning cameras")
-    proj = np.concatenate([volume_projection(c, cond_head_pose, volume, (w, h)).ravel()
-                           for c in cond_cameras])
-    codes = np.concatenate([camera_code(c, cond_head_pose, volume) for c in cond_cameras])
-    diff = {"weights": params.flat_weights(),
-            "features": features.permute(0, 2, 3, 1).contiguous()}
-    return diff, {"projections": proj.astype(np.float32), "camera_codes": codes.astype(np.float32)}
-
-
-def global_code_inputs(params, code: torch.Tensor | None = None):
-    """(differentiable torch inputs, constant inputs) of a :class:`GlobalCodeField`."""
-    return {"weights": params.flat_weights(), "code": params.code if code is None else code}, {}
+from pica_mi.render.slots import SlotPool
+from pica_mi.volume.cameras import world_to_volume
+from pica_mi.volume.config import VolumeConfig
 
 
 class _Slot:
@@ -62,7 +39,7 @@ class VolumeRenderer:
         self.volume = volume
         self.size = (camera.width, camera.height)
         self._camera0 = camera
-        self._slots: list[_Slot] = []
+        self.slots = SlotPool(self._new_slot)
 
     def _new_slot(self) -> _Slot:
         import mitsuba as mi
@@ -81,9 +58,7 @@ class VolumeRenderer:
         return _Slot(scene, mi.traverse(scene), field)
 
     def slot(self, index: int = 0) -> _Slot:
-        while len(self._slots) <= index:
-            self._slots.append(self._new_slot())
-        return self._slots[index]
+        return self.slots[index]
 
     def _set_camera(self, params, camera, head_pose) -> None:
         import mitsuba as mi
@@ -99,7 +74,7 @@ class VolumeRenderer:
         """Render ``camera`` (capture camera, world frame) of the head at ``head_pose``.
 
         ``field_inputs`` torch tensors for the field's differentiable parameters and
-        ``constants`` numpy arrays for the others (see :func:`pixel_aligned_inputs`);
+        ``constants`` numpy arrays for the others (a field kind's ``inputs``);
         ``background`` (H, W, 3) or (3,); ``gain``, ``bias`` (3,); ``pixels`` flat pixel
         indices (N,) to render only those (output (N, 1, 4)); ``seed`` the jitter."""
         import drjit as dr

@@ -1,10 +1,11 @@
-"""A radiance field conditioned on one global code vector: NeRF + identity code, PVA's cNeRF
-baseline (section 4.2), and the second implementation of :class:`pica_mi.pva.field.Field`
-(no pixel-aligned features: its conditioning is camera independent).
+"""A radiance field conditioned on one global code vector: NeRF + a code, PVA's cNeRF baseline
+(section 4.2), and the second implementation of :class:`pica_mi.volume.field.Field` (no
+pixel-aligned features: its conditioning is camera independent).
 
 ``N([phi(X), z]) -> (rgb, sigma)`` with the same output activations as the pixel-aligned
-field. :class:`GlobalCodeParams` holds the torch parameters (the network and the code z, one
-per identity in a training corpus: pass the identity's code to the renderer);
+field. :class:`GlobalCodeParams` holds the torch parameters (the network, and a learnable
+default code z used when no code is given); cNeRF computes z with an image encoder, one
+vector per set of conditioning images, and passes it to :func:`global_code_inputs`;
 :class:`GlobalCodeField` is the Dr.Jit field (``mi.traverse`` names ``weights`` (P,) and
 ``code`` (K,), both differentiable). With ``mlp_backend="fused"`` it back-propagates by hand
 (the code's gradient is summed in per-lane registers like the weights'), otherwise Dr.Jit's
@@ -16,18 +17,12 @@ import numpy as np
 import torch
 from torch import nn
 
-from pica_mi.pva.config import GlobalCodeFieldConfig
-from pica_mi.pva.encoding import encode_drjit, encoded_size
-from pica_mi.pva.field import Field, FieldAdjoint
-from pica_mi.pva.mlp import (
-    MLPParams,
-    backward,
-    coopvec_network,
-    forward,
-    weights_as_ad_scalars,
-    weights_as_scalars,
-)
-from pica_mi.pva.pixel_aligned import output_activations, output_adjoint, reduce_lanes
+from pica_mi.volume.config import GlobalCodeFieldConfig
+from pica_mi.volume.encoding import encode_drjit, encoded_size
+from pica_mi.volume.field import (Field, FieldAdjoint, FieldKind, output_activations,
+                                  output_adjoint, register_field_kind)
+from pica_mi.drjit_util import reduce_lanes, weights_as_ad_scalars, weights_as_scalars
+from pica_mi.volume.mlp import MLPParams, backward, coopvec_network, forward
 
 
 class GlobalCodeParams(nn.Module):
@@ -154,3 +149,13 @@ class _GlobalCodeAdjoint(FieldAdjoint):
             if dr.grad_enabled(f.code):
                 idx_z = dr.arange(mi.UInt32, f.cfg.code_size) + self.n_w
                 dr.accum_grad(f.code, dr.gather(mi.Float, total, idx_z))
+
+
+def global_code_inputs(params, code: torch.Tensor | None = None):
+    """(differentiable torch inputs, constant inputs) of a :class:`GlobalCodeField`."""
+    return {"weights": params.flat_weights(), "code": params.code if code is None else code}, {}
+
+
+register_field_kind(FieldKind(
+    "global_code", GlobalCodeFieldConfig, GlobalCodeParams, GlobalCodeField,
+    global_code_inputs, "one code vector per input set (cNeRF)"))

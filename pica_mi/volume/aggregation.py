@@ -3,7 +3,7 @@
 - ``concat`` (3.3.1): ``[f^(1), ..., f^(n)]`` for a fixed number of views;
 - ``mean`` (PIFu): ``(1/n) sum_i f^(i)``;
 - ``camera_summarized`` (3.3.2, eqs. 9-10): ``(1/n) sum_i N_cf(f^(i), c_i)`` with ``c_i`` the
-  camera's rotation quaternion and position (:func:`pica_mi.pva.cameras.camera_code`), for
+  camera's rotation quaternion and position (:func:`pica_mi.volume.cameras.camera_code`), for
   any number of views. With ``residual`` N_cf has a skip connection,
   ``f'^(i) = f^(i) + MLP(f^(i), c_i)`` (d' = d), and its output layer starts at zero: training
   starts from mean pooling and N_cf learns only the camera-dependent correction, so a narrow
@@ -19,9 +19,9 @@ from __future__ import annotations
 
 import torch
 
-from pica_mi.pva.mlp import MLPSpec, torch_forward
-from pica_mi.pva.mlp import backward as mlp_backward
-from pica_mi.pva.mlp import forward as mlp_forward
+from pica_mi.volume.mlp import MLPSpec, torch_forward
+from pica_mi.volume.mlp import backward as mlp_backward
+from pica_mi.volume.mlp import forward as mlp_forward
 
 
 def aggregate_drjit(mode: str, feats: list, cams: list, w, cf_spec: MLPSpec | None,

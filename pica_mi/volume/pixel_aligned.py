@@ -1,9 +1,9 @@
 """The pixel-aligned radiance field (PVA section 3.1, eqs. 2-4).
 
 For a volume point X: project it into every conditioning view (eq. 3,
-:func:`pica_mi.pva.cameras.volume_projection`), sample that view's feature map bilinearly at
+:func:`pica_mi.volume.cameras.volume_projection`), sample that view's feature map bilinearly at
 the projection (eq. 4; OpenCV pixel centres, clamped to the border like ``grid_sample``'s
-``padding_mode="border"``), aggregate the views (:mod:`pica_mi.pva.aggregation`) and run the
+``padding_mode="border"``), aggregate the views (:mod:`pica_mi.volume.aggregation`) and run the
 radiance network N on ``[phi(X), f_X]`` (plus ``phi_dir(d)`` when view dependent):
 ``rgb = sigmoid(N_0..2)``, ``sigma = density_scale * softplus(N_3 + density_bias)`` (or ReLU).
 
@@ -22,24 +22,21 @@ import numpy as np
 import torch
 from torch import nn
 
-from pica_mi.pva.aggregation import aggregate_backward, aggregate_drjit
-from pica_mi.pva.config import CAMERA_CODE_SIZE, PVAFieldConfig
-from pica_mi.pva.encoding import encode_drjit
-from pica_mi.pva.field import Field, FieldAdjoint
-from pica_mi.pva.mlp import (
-    MLPParams,
-    backward,
-    coopvec_network,
-    forward,
-    weights_as_ad_scalars,
-    weights_as_scalars,
-)
+from pica_mi.volume.aggregation import aggregate_backward, aggregate_drjit
+from pica_mi.volume.cameras import camera_code, volume_projection
+from pica_mi.volume.config import CAMERA_CODE_SIZE, PixelAlignedFieldConfig, VolumeConfig
+from pica_mi.volume.encoding import encode_drjit
+from pica_mi.drjit_util import (BilinearTaps, reduce_lanes, weights_as_ad_scalars,
+                                weights_as_scalars)
+from pica_mi.volume.field import (Field, FieldAdjoint, FieldKind, output_activations,
+                                  output_adjoint, register_field_kind)
+from pica_mi.volume.mlp import MLPParams, backward, coopvec_network, forward
 
 
 class PixelAlignedParams(nn.Module):
     """Trainable weights of the pixel-aligned field (the feature extractor is separate)."""
 
-    def __init__(self, cfg: PVAFieldConfig):
+    def __init__(self, cfg: PixelAlignedFieldConfig):
         super().__init__()
         self.cfg = cfg
         self.radiance = MLPParams(cfg.radiance_spec(), out_bias=[0.0, 0.0, 0.0, cfg.density_init])
@@ -56,118 +53,10 @@ class PixelAlignedParams(nn.Module):
         return torch.cat(parts)
 
 
-# ----------------------------------------------------------------------------- Dr.Jit
-def reduce_mode():
-    """Weight gradients sum over every lane: per-thread copies (Expand) beat atomics by far on
-    the CPU; other backends fall back to their default."""
-    import drjit as dr
-    import mitsuba as mi
-
-    return dr.ReduceMode.Expand if mi.variant().startswith("llvm") else dr.ReduceMode.Auto
-
-
-def reduce_lanes(acc: list):
-    """(len(acc),) Float: each per-lane accumulator summed over its lanes, moved as 4-vectors
-    (a quarter of the scatter operations) and reduced with :func:`reduce_mode`."""
-    import drjit as dr
-    import mitsuba as mi
-
-    P = len(acc)
-    n = dr.width(acc[0]) if acc else 0
-    packets = (P + 3) // 4
-    padded = list(acc) + [dr.zeros(mi.Float, n)] * (4 * packets - P)
-    total = dr.zeros(mi.Float, 4 * packets)
-    zero, mode = dr.zeros(mi.UInt32, n), reduce_mode()
-    for k in range(packets):
-        dr.scatter_add(total, mi.Vector4f(*padded[4 * k:4 * k + 4]), zero + k, mode=mode)
-    return total if 4 * packets == P else dr.gather(mi.Float, total, dr.arange(mi.UInt32, P))
-
-
-def output_activations(raw: list, density_activation: str, density_bias: float,
-                       density_scale: float = 1.0):
-    """(sigma, [r, g, b]) from the network's 4 raw outputs."""
-    import drjit as dr
-
-    rgb = [dr.rcp(1.0 + dr.exp(-r)) for r in raw[:3]]
-    a = raw[3] + density_bias
-    if density_activation == "relu":
-        sigma = dr.maximum(a, 0.0)
-    else:
-        # softplus, linear above 20 like torch's; no abs/max kink, so that Dr.Jit's AD gives
-        # the right derivative (1/2) at a == 0, which dead ReLUs and a zero bias produce
-        sigma = dr.select(a > 20.0, a, dr.log(1.0 + dr.exp(dr.minimum(a, 20.0))))
-    return sigma * density_scale if density_scale != 1.0 else sigma, rgb
-
-
-def output_adjoint(raw: list, rgb: list, d_sigma, d_rgb: list, density_activation: str,
-                   density_bias: float, density_scale: float = 1.0) -> list:
-    """dL/d(raw outputs) from dL/dsigma and dL/drgb."""
-    import drjit as dr
-
-    if density_scale != 1.0:
-        d_sigma = d_sigma * density_scale
-    delta = [g * c * (1.0 - c) for g, c in zip(d_rgb, rgb)]
-    a = raw[3] + density_bias
-    if density_activation == "relu":
-        delta.append(dr.select(a > 0.0, d_sigma, 0.0))
-    else:
-        delta.append(d_sigma * dr.rcp(1.0 + dr.exp(-a)))
-    return delta
-
-
-class BilinearTaps:
-    """The four texels and weights of a bilinear lookup of n feature maps stored as one flat
-    (n, h, w, C) array, at pixel coordinates (u, v) of view ``view``. With C a multiple of 4
-    the channels move as 4-vectors (packet gathers and scatters: 4x fewer memory ops)."""
-
-    def __init__(self, u, v, view: int, h: int, w: int, C: int):
-        import drjit as dr
-        import mitsuba as mi
-
-        x = dr.clip(u, 0.0, w - 1.0)
-        y = dr.clip(v, 0.0, h - 1.0)
-        x0 = dr.minimum(mi.UInt32(dr.floor(x)), w - 2)
-        y0 = dr.minimum(mi.UInt32(dr.floor(y)), h - 2)
-        fx, fy = x - mi.Float(x0), y - mi.Float(y0)
-        row = (y0 + view * h) * w + x0
-        self.texel = [row, row + 1, row + w, row + w + 1]
-        self.weight = [(1.0 - fx) * (1.0 - fy), fx * (1.0 - fy), (1.0 - fx) * fy, fx * fy]
-        self.C = C
-        self.packets = C // 4 if C % 4 == 0 else 0
-
-    def sample(self, source) -> list:
-        import drjit as dr
-        import mitsuba as mi
-
-        out = [None] * self.C
-        for t, wt in zip(self.texel, self.weight):
-            if self.packets:
-                vals = []
-                for k in range(self.packets):
-                    vals += list(dr.gather(mi.Vector4f, source, t * self.packets + k))
-            else:
-                vals = [dr.gather(mi.Float, source, t * self.C + c) for c in range(self.C)]
-            out = [wt * v if o is None else dr.fma(wt, v, o) for o, v in zip(out, vals)]
-        return out
-
-    def scatter_grad(self, target, grad: list, active) -> None:
-        import drjit as dr
-        import mitsuba as mi
-
-        for t, wt in zip(self.texel, self.weight):
-            if self.packets:
-                for k in range(self.packets):
-                    g = mi.Vector4f(*(wt * v for v in grad[4 * k:4 * k + 4]))
-                    dr.scatter_add(target, g, t * self.packets + k, active)
-            else:
-                for c, g in enumerate(grad):
-                    dr.scatter_add(target, wt * g, t * self.C + c, active)
-
-
 class PixelAlignedField(Field):
     """Pixel-aligned radiance field; see the module docstring for its parameters."""
 
-    def __init__(self, cfg: PVAFieldConfig, fused_backward: bool = True):
+    def __init__(self, cfg: PixelAlignedFieldConfig, fused_backward: bool = True):
         import mitsuba as mi
 
         self.cfg = cfg
@@ -238,8 +127,8 @@ class PixelAlignedField(Field):
             Y = dr.fma(P[4], x.x, dr.fma(P[5], x.y, dr.fma(P[6], x.z, P[7])))
             Z = dr.fma(P[8], x.x, dr.fma(P[9], x.y, dr.fma(P[10], x.z, P[11])))
             iz = dr.rcp(dr.maximum(Z, 1e-6))
-            taps.append(BilinearTaps(X * iz, Y * iz, v, self.map_h, self.map_w,
-                                     self.cfg.feature_channels))
+            taps.append(BilinearTaps((X * iz, Y * iz), (self.map_w, self.map_h),
+                                     self.cfg.feature_channels, v * self.map_h * self.map_w))
             # K's last row is (0, 0, 1): Z is the camera-frame depth, (P8, P9, P10) the
             # viewing axis scaled by the volume's half extent
             depths.append((Z - P[11]) * dr.rsqrt(P[8] * P[8] + P[9] * P[9] + P[10] * P[10])
@@ -361,3 +250,25 @@ class _PixelAlignedAdjoint(FieldAdjoint):
                 dr.accum_grad(f.weights, grad_w)
             if dr.grad_enabled(f.features):
                 dr.accum_grad(f.features, mi.TensorXf(self.grad_features, f.features.shape))
+
+
+def pixel_aligned_inputs(params, features: torch.Tensor, cond_cameras, cond_head_pose,
+                         volume: VolumeConfig):
+    """(differentiable torch inputs, constant numpy inputs) of a :class:`PixelAlignedField`.
+
+    ``params`` :class:`PixelAlignedParams`; ``features`` (n, C, h, w) from the conditioning
+    images of ``cond_cameras`` (n capture cameras) taken at head pose ``cond_head_pose``."""
+    n, _, h, w = features.shape
+    if len(cond_cameras) != n:
+        raise ValueError(f"{n} feature maps but {len(cond_cameras)} conditioning cameras")
+    proj = np.concatenate([volume_projection(c, cond_head_pose, volume, (w, h)).ravel()
+                           for c in cond_cameras])
+    codes = np.concatenate([camera_code(c, cond_head_pose, volume) for c in cond_cameras])
+    diff = {"weights": params.flat_weights(),
+            "features": features.permute(0, 2, 3, 1).contiguous()}
+    return diff, {"projections": proj.astype(np.float32), "camera_codes": codes.astype(np.float32)}
+
+
+register_field_kind(FieldKind(
+    "pixel_aligned", PixelAlignedFieldConfig, PixelAlignedParams, PixelAlignedField,
+    pixel_aligned_inputs, "features projected from a few posed images (PVA)"))
