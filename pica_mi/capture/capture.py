@@ -16,9 +16,10 @@ Directory listings are cached too, so files added after opening are missed until
 Images, backgrounds and textures come back as LINEAR RGB float32 ``(H, W, 3)`` (see
 :mod:`pica_mi.capture.images`), masks as float32 ``(H, W)`` in [0, 1].
 
-Use :meth:`Capture.open`, which detects the layout: Multiface (a ``KRT`` file, see
-:mod:`pica_mi.capture.multiface`) or nerfstudio / instant-ngp ``transforms.json`` (see
-:mod:`pica_mi.capture.transforms_json`).
+Use :meth:`Capture.open`, which detects the layout among the formats registered with
+:func:`register_format`: importing :mod:`pica_mi.capture` registers Multiface (a ``KRT`` file,
+see :mod:`pica_mi.capture.multiface`) and nerfstudio / instant-ngp ``transforms.json`` (see
+:mod:`pica_mi.capture.transforms_json`). This module imports neither.
 """
 from __future__ import annotations
 
@@ -26,8 +27,9 @@ import json
 import os
 import threading
 from collections import OrderedDict
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Iterator
+from typing import Callable, Iterator
 
 import numpy as np
 
@@ -50,6 +52,71 @@ def frame_id(frame: str | int) -> str:
 def sort_frame_ids(ids) -> list[str]:
     """Frame ids in numeric order where numeric (then the others, alphabetically)."""
     return sorted(set(ids), key=lambda s: (0, int(s), s) if s.isdigit() else (1, 0, s))
+
+
+@dataclass(frozen=True)
+class CaptureFormat:
+    """A capture layout :meth:`Capture.open` can detect.
+
+    ``detect(path)`` says whether ``path`` (an existing file or folder) is of this format;
+    ``cls.from_path(path, cache_size)`` opens it. ``file_hint`` names the file the format is
+    opened from (e.g. ``"a KRT file"``) and ``folder_hint`` what a folder of the format holds
+    (e.g. ``"a Multiface capture (no KRT file)"``), for the errors of :meth:`Capture.open`."""
+
+    name: str
+    detect: Callable[[Path], bool]
+    cls: type
+    file_hint: str
+    folder_hint: str
+
+
+_FORMATS: dict[str, CaptureFormat] = {}
+
+
+def register_format(name: str, detect: Callable[[Path], bool], *, file_hint: str,
+                    folder_hint: str):
+    """Class decorator registering a :class:`Capture` subclass as the capture format ``name``
+    (see :class:`CaptureFormat`). :meth:`Capture.open` tries the formats in registration order;
+    registering a name again replaces that format in its place. Also usable as
+    ``register_format(...)(cls)``."""
+
+    def deco(cls: type) -> type:
+        _FORMATS[name] = CaptureFormat(name, detect, cls, file_hint, folder_hint)
+        return cls
+
+    return deco
+
+
+def unregister_format(name: str) -> None:
+    """Remove the capture format ``name`` (no error if it is not registered)."""
+    _FORMATS.pop(name, None)
+
+
+def capture_formats() -> list[CaptureFormat]:
+    """The registered capture formats, in the order :meth:`Capture.open` tries them."""
+    return list(_FORMATS.values())
+
+
+def _detect(path: Path) -> CaptureFormat | None:
+    for fmt in _FORMATS.values():
+        if fmt.detect(path):
+            return fmt
+    return None
+
+
+def _either(hints: list[str]) -> str:
+    """``"a, b or c"``."""
+    return hints[0] if len(hints) == 1 else ", ".join(hints[:-1]) + " or " + hints[-1]
+
+
+def _neither(hints: list[str]) -> str:
+    """``"neither a, b nor c"`` (``"not a"`` for one, ``"no capture format is registered"``
+    for none)."""
+    if not hints:
+        return "no capture format is registered"
+    if len(hints) == 1:
+        return "not " + hints[0]
+    return "neither " + ", ".join(hints[:-1]) + " nor " + hints[-1]
 
 
 class Capture:
@@ -82,27 +149,30 @@ class Capture:
 
     @classmethod
     def open(cls, path: str | os.PathLike, cache_size: int = 8) -> "Capture":
-        """Open a capture folder (or its ``KRT`` / ``*.json`` file), detecting the layout:
+        """Open a capture folder (or its ``KRT`` / ``*.json`` file), detecting the layout
+        among the registered formats (:func:`register_format`), in registration order:
         Multiface where a ``KRT`` file exists, ``transforms.json`` otherwise. Raises
-        CaptureError for neither, or for an empty capture (no cameras or no frames)."""
-        from pica_mi.capture.multiface import MultifaceCapture
-        from pica_mi.capture.transforms_json import TransformsJsonCapture
-
+        CaptureError for none of them, or for an empty capture (no cameras or no frames)."""
         p = Path(path)
         if p.is_file():
-            if p.name == "KRT":
-                return MultifaceCapture(p.parent, cache_size=cache_size)
-            if p.suffix.lower() == ".json":
-                return TransformsJsonCapture(p, cache_size=cache_size)
-            raise CaptureError(p, "not a capture: expected a folder, a KRT file or a .json file")
+            fmt = _detect(p)
+            if fmt is not None:
+                return fmt.cls.from_path(p, cache_size=cache_size)
+            hints = ["a folder"] + [f.file_hint for f in _FORMATS.values()]
+            raise CaptureError(p, f"not a capture: expected {_either(hints)}")
         if not p.exists():
             raise CaptureError(p, "capture path does not exist")
-        if (p / "KRT").is_file():
-            return MultifaceCapture(p, cache_size=cache_size)
-        if (p / "transforms.json").is_file():
-            return TransformsJsonCapture(p / "transforms.json", cache_size=cache_size)
-        raise CaptureError(p, "neither a Multiface capture (no KRT file) nor a transforms.json "
-                              "capture (no transforms.json)")
+        fmt = _detect(p)
+        if fmt is not None:
+            return fmt.cls.from_path(p, cache_size=cache_size)
+        hints = [f.folder_hint for f in _FORMATS.values()]
+        raise CaptureError(p, _neither(hints))
+
+    @classmethod
+    def from_path(cls, path: Path, cache_size: int = 8) -> "Capture":
+        """Open ``path``, which the format's ``detect`` function accepted (a folder, or a
+        file of the format). Each registered subclass implements it."""
+        raise NotImplementedError(f"{cls.__name__} cannot be opened from a path")
 
     def __repr__(self) -> str:
         n = sum(len(f) for f in self.segments.values())
@@ -177,7 +247,9 @@ class Capture:
             self._listings[folder] = names
         return names
 
-    def _exists(self, path: Path | None) -> bool:
+    def has_file(self, path: Path | None) -> bool:
+        """Whether ``path`` (as a layout hook returns it, or None) is an existing file,
+        according to the cached directory listing of its folder."""
         return path is not None and path.name in self._listing(path.parent)
 
     # ---------------------------------------------------------------- cache
@@ -208,7 +280,7 @@ class Capture:
     def has_image(self, segment: str, frame: str | int, cam: str) -> bool:
         f = self._check_frame(segment, frame)
         self.camera(cam)
-        return self._exists(self.image_path(segment, f, cam))
+        return self.has_file(self.image_path(segment, f, cam))
 
     def image(self, segment: str, frame: str | int, cam: str) -> np.ndarray:
         """(H, W, 3) float32 linear RGB of camera ``cam`` at (segment, frame); CaptureError
@@ -226,7 +298,7 @@ class Capture:
         f = self._check_frame(segment, frame)
         camera = self.camera(cam)
         path = self.mask_path(segment, f, cam)
-        if not self._exists(path):
+        if not self.has_file(path):
             return None
         return self._cached(("mask", segment, f, cam),
                             lambda: read_mask(path, expect_size=camera.size))
@@ -235,7 +307,7 @@ class Capture:
         """(H, W, 3) float32 linear RGB background plate of ``cam``, or None."""
         camera = self.camera(cam)
         path = self.background_path(cam)
-        if not self._exists(path):
+        if not self.has_file(path):
             return None
         return self._cached(("background", cam),
                             lambda: read_image(path, expect_size=camera.size)[:, :, :3].copy())
@@ -248,7 +320,7 @@ class Capture:
         if not self._topology_done:
             for seg, f in self.frames():
                 path = self.mesh_path(seg, f)
-                if self._exists(path):
+                if self.has_file(path):
                     faces, uvs, face_uvs, nverts = self._parse_mesh_topology(path)
                     self._topology = (faces, uvs, face_uvs)
                     self._topology_info = (path, nverts)
@@ -259,7 +331,7 @@ class Capture:
         return tuple(a.copy() for a in self._topology)
 
     def has_tracked_mesh(self, segment: str, frame: str | int) -> bool:
-        return self._exists(self.mesh_path(segment, self._check_frame(segment, frame)))
+        return self.has_file(self.mesh_path(segment, self._check_frame(segment, frame)))
 
     def tracked_mesh(self, segment: str, frame: str | int, check_topology: bool = False
                      ) -> np.ndarray | None:
@@ -269,7 +341,7 @@ class Capture:
         must be those of :meth:`mesh_topology`."""
         f = self._check_frame(segment, frame)
         path = self.mesh_path(segment, f)
-        if not self._exists(path):
+        if not self.has_file(path):
             return None
         verts = self._parse_mesh_vertices(path)
         self.mesh_topology()
@@ -295,7 +367,7 @@ class Capture:
         """(3, 4) float64 ``[R | t]`` with ``x_world = R @ x_head + t``, or None."""
         f = self._check_frame(segment, frame)
         path = self.head_pose_path(segment, f)
-        if not self._exists(path):
+        if not self.has_file(path):
             return None
         return self._parse_head_pose(path)
 
@@ -304,7 +376,7 @@ class Capture:
         stored in the file (row 0 = top of the PNG)."""
         f = self._check_frame(segment, frame)
         path = self.texture_path(segment, f)
-        if not self._exists(path):
+        if not self.has_file(path):
             return None
         return self._cached(("texture", segment, f),
                             lambda: read_image(path)[:, :, :3].copy())
@@ -322,11 +394,11 @@ class Capture:
         for seg, f in self.frames():
             for cam in self.cameras:
                 total += 1
-                present += self._exists(path_of(seg, f, cam))
+                present += self.has_file(path_of(seg, f, cam))
         return present, total - present
 
     def _frame_counts(self, path_of) -> tuple[int, int]:
-        present = sum(self._exists(path_of(seg, f)) for seg, f in self.frames())
+        present = sum(self.has_file(path_of(seg, f)) for seg, f in self.frames())
         return present, self.num_frames - present
 
     def summary(self) -> dict:
@@ -337,7 +409,7 @@ class Capture:
             resolutions[key] = resolutions.get(key, 0) + 1
         img = self._counts(self.image_path)
         msk = self._counts(self.mask_path)
-        bg = sum(self._exists(self.background_path(c)) for c in self.cameras)
+        bg = sum(self.has_file(self.background_path(c)) for c in self.cameras)
         mesh = self._frame_counts(self.mesh_path)
         pose = self._frame_counts(self.head_pose_path)
         tex = self._frame_counts(self.texture_path)
@@ -369,13 +441,13 @@ class Capture:
         problems = list(self._extra_problems())
         for seg, frames in self.segments.items():
             for cam in self.cameras:
-                missing = [f for f in frames if not self._exists(self.image_path(seg, f, cam))]
+                missing = [f for f in frames if not self.has_file(self.image_path(seg, f, cam))]
                 if missing:
                     problems.append(f"segment {seg!r} camera {cam!r}: {len(missing)} of "
                                     f"{len(frames)} images missing (first: "
                                     f"{self.image_path(seg, missing[0], cam) or missing[0]})")
             no_view = [f for f in frames
-                       if not any(self._exists(self.image_path(seg, f, c)) for c in self.cameras)]
+                       if not any(self.has_file(self.image_path(seg, f, c)) for c in self.cameras)]
             if no_view:
                 problems.append(f"segment {seg!r}: {len(no_view)} frames have no image in any "
                                 f"camera (first: {no_view[0]})")
@@ -386,9 +458,9 @@ class Capture:
                 problems.append(f"{label}: {s[key]['missing']} missing, {s[key]['present']} "
                                 f"present")
         for seg, f in self.frames():
-            if (self._exists(self.mesh_path(seg, f))
+            if (self.has_file(self.mesh_path(seg, f))
                     and self.head_pose_path(seg, f) is not None
-                    and not self._exists(self.head_pose_path(seg, f))):
+                    and not self.has_file(self.head_pose_path(seg, f))):
                 problems.append(f"segment {seg!r} frame {f!r}: tracked mesh without head pose")
         if check_images:
             problems.extend(self._deep_check())
@@ -406,19 +478,19 @@ class Capture:
         for seg, f in self.frames():
             for cam, camera in self.cameras.items():
                 p = self.image_path(seg, f, cam)
-                if self._exists(p):
+                if self.has_file(p):
                     attempt(read_image, p, camera.size)
                 p = self.mask_path(seg, f, cam)
-                if self._exists(p):
+                if self.has_file(p):
                     attempt(read_mask, p, camera.size)
             attempt(self.tracked_mesh, seg, f, True)
             attempt(self.head_pose, seg, f)
             p = self.texture_path(seg, f)
-            if self._exists(p):
+            if self.has_file(p):
                 attempt(read_image, p)
         for cam, camera in self.cameras.items():
             p = self.background_path(cam)
-            if self._exists(p):
+            if self.has_file(p):
                 attempt(read_image, p, camera.size)
         return problems
 

@@ -36,7 +36,8 @@ from typing import Iterable, Mapping
 import numpy as np
 
 from pica_mi.capture.camera import Camera, check_rotation
-from pica_mi.capture.capture import Capture, frame_id, read_manifest, sort_frame_ids
+from pica_mi.capture.capture import (Capture, frame_id, read_manifest, register_format,
+                                     sort_frame_ids)
 from pica_mi.capture.errors import CaptureError
 from pica_mi.capture.images import image_size, write_image, write_mask
 from pica_mi.io import atomic_write_text
@@ -338,10 +339,24 @@ def read_head_pose(path: str | os.PathLike) -> np.ndarray:
 
 
 # ---------------------------------------------------------------------------- reader
+def is_multiface(path: Path) -> bool:
+    """Whether ``path`` is a Multiface capture: a ``KRT`` file, or a folder holding one."""
+    path = Path(path)
+    return path.name == KRT_NAME if path.is_file() else (path / KRT_NAME).is_file()
+
+
+@register_format("multiface", is_multiface, file_hint="a KRT file",
+                 folder_hint="a Multiface capture (no KRT file)")
 class MultifaceCapture(Capture):
     """A capture in the Multiface layout (see the module docstring)."""
 
     format = "multiface"
+
+    @classmethod
+    def from_path(cls, path: Path, cache_size: int = 8) -> "MultifaceCapture":
+        """Open the capture folder ``path`` or the folder of the ``KRT`` file ``path``."""
+        path = Path(path)
+        return cls(path.parent if path.is_file() else path, cache_size=cache_size)
 
     def __init__(self, root: str | os.PathLike, cache_size: int = 8):
         root = Path(root)

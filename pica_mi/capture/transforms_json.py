@@ -30,7 +30,7 @@ from pathlib import Path
 import numpy as np
 
 from pica_mi.capture.camera import Camera
-from pica_mi.capture.capture import Capture, frame_id, read_manifest
+from pica_mi.capture.capture import Capture, frame_id, read_manifest, register_format
 from pica_mi.capture.conventions import (camera_to_opengl, opengl_to_opencv,
                                          principal_point_corner_to_opencv,
                                          principal_point_opencv_to_corner)
@@ -117,10 +117,27 @@ def camera_from_frame(cam_id: str, frame: dict, defaults: dict, image: Path | No
         raise CaptureError(where, str(exc)) from None
 
 
+def is_transforms_json(path: Path) -> bool:
+    """Whether ``path`` is a ``transforms.json`` capture: a ``.json`` file, or a folder holding
+    ``transforms.json``."""
+    path = Path(path)
+    if path.is_file():
+        return path.suffix.lower() == ".json"
+    return (path / "transforms.json").is_file()
+
+
+@register_format("transforms_json", is_transforms_json, file_hint="a .json file",
+                 folder_hint="a transforms.json capture (no transforms.json)")
 class TransformsJsonCapture(Capture):
     """A capture read from a ``transforms.json`` (see the module docstring)."""
 
     format = "transforms_json"
+
+    @classmethod
+    def from_path(cls, path: Path, cache_size: int = 8) -> "TransformsJsonCapture":
+        """Open the json file ``path``, or ``transforms.json`` in the folder ``path``."""
+        path = Path(path)
+        return cls(path if path.is_file() else path / "transforms.json", cache_size=cache_size)
 
     def __init__(self, json_path: str | os.PathLike, cache_size: int = 8):
         json_path = Path(json_path)
@@ -219,7 +236,7 @@ def write_transforms_json(capture: Capture, out_dir: str | os.PathLike,
             write_image(dst, capture.image(segment, frame, cam), bit_depth=bit_depth)
         entry = {"file_path": f"images/{dst.name}", **entry}
         mask_src = capture.mask_path(segment, frame, cam)
-        if capture._exists(mask_src):
+        if capture.has_file(mask_src):
             mdst = out_dir / "masks" / f"{cam}.png"
             if mask_src.suffix.lower() == ".png":
                 read_mask(mask_src, expect_size=camera.size)
