@@ -43,6 +43,8 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from pica_mi.head.uvmap import dilate, rasterize_uv
+from pica_mi.synth.paint import (Noise, gauss, mix, resolved, smoothstep, softplus, sphere_fit,
+                                 texel_footprint)
 
 if TYPE_CHECKING:
     from pica_mi.synth.styles import StyleParams
@@ -205,151 +207,6 @@ def albedo_params(seed: int, styles: bool = False) -> AlbedoParams:
     )
 
 
-# --------------------------------------------------------------------------------------------
-# Noise (3D value noise on an integer lattice with a 64-bit hash)
-# --------------------------------------------------------------------------------------------
-_P1 = np.uint64(0x9E3779B97F4A7C15)
-_P2 = np.uint64(0xC2B2AE3D27D4EB4F)
-_P3 = np.uint64(0x165667B19E3779F9)
-_M1 = np.uint64(0xBF58476D1CE4E5B9)
-_M2 = np.uint64(0x94D049BB133111EB)
-
-
-def _hash_u64(ix, iy, iz, seed: int) -> np.ndarray:
-    with np.errstate(over="ignore"):
-        h = (ix.astype(np.uint64) * _P1) ^ (iy.astype(np.uint64) * _P2) ^ (
-            iz.astype(np.uint64) * _P3) ^ np.uint64(seed)
-        h ^= h >> np.uint64(30)
-        h *= _M1
-        h ^= h >> np.uint64(27)
-        h *= _M2
-        h ^= h >> np.uint64(31)
-    return h
-
-
-def _u01(h: np.ndarray, shift: int = 11, bits: int = 53) -> np.ndarray:
-    """Uniform [0, 1) float from ``bits`` bits of ``h`` starting at ``shift``."""
-    mask = np.uint64((1 << bits) - 1)
-    return ((h >> np.uint64(shift)) & mask).astype(np.float64) * (1.0 / (1 << bits))
-
-
-class _Noise:
-    """Deterministic 3D noise fields evaluated at arbitrary points (mm)."""
-
-    def __init__(self, params: AlbedoParams):
-        self.offsets = params.noise_offsets
-        self.seed = params.hash_seed
-
-    def value(self, q: np.ndarray, layer: int) -> np.ndarray:
-        """Value noise at lattice coordinates ``q`` (N, 3): smooth, in [0, 1], mean 0.5."""
-        q = q + self.offsets[layer % len(self.offsets)]
-        i = np.floor(q)
-        f = q - i
-        i = i.astype(np.int64).astype(np.uint64)  # two's complement wrap for negatives
-        u = f * f * f * (f * (f * 6.0 - 15.0) + 10.0)
-        seed = np.uint64((self.seed + 0x632BE59BD9B4E019 * (layer + 1)) & 0xFFFFFFFFFFFFFFFF)
-        with np.errstate(over="ignore"):
-            hx0 = i[:, 0] * _P1
-            hx1 = hx0 + _P1
-            hy0 = (i[:, 1] * _P2) ^ seed
-            hy1 = ((i[:, 1] + np.uint64(1)) * _P2) ^ seed
-            hz0 = i[:, 2] * _P3
-            hz1 = hz0 + _P3
-
-            def corner(hx, hy, hz):
-                h = hx ^ hy ^ hz
-                h ^= h >> np.uint64(32)
-                h *= _M1
-                h ^= h >> np.uint64(29)
-                h *= _M2
-                h ^= h >> np.uint64(32)
-                return (h >> np.uint64(11)).astype(np.float64) * (1.0 / (1 << 53))
-
-            ux, uy, uz = u[:, 0], u[:, 1], u[:, 2]
-            out = None
-            for hz, wz in ((hz0, 1.0 - uz), (hz1, uz)):
-                c00 = corner(hx0, hy0, hz)
-                c10 = corner(hx1, hy0, hz)
-                c01 = corner(hx0, hy1, hz)
-                c11 = corner(hx1, hy1, hz)
-                y0 = c00 + (c10 - c00) * ux
-                y1 = c01 + (c11 - c01) * ux
-                plane = (y0 + (y1 - y0) * uy) * wz
-                out = plane if out is None else out + plane
-        return out
-
-    def fbm(self, p: np.ndarray, scale: float, octaves: int, layer: int,
-            footprint: np.ndarray | float | None = None) -> np.ndarray:
-        """Fractal sum of value noise (feature size ``scale`` mm), roughly in [-1, 1].
-
-        Octaves whose feature size is below the texel ``footprint`` (mm) fade out (a cheap
-        band limit, so that the texture does not alias)."""
-        total = np.zeros(p.shape[0])
-        norm = 0.0
-        amp = 1.0
-        s = scale
-        for o in range(octaves):
-            a = amp * _resolve(s, footprint)
-            total += a * (2.0 * self.value(p / s, layer * 8 + o) - 1.0)
-            norm += amp
-            amp *= 0.5
-            s *= 0.5
-        return total / norm * 1.6
-
-    def spots(self, p: np.ndarray, cell: float, prob: float, rmin: float, rmax: float,
-              layer: int, footprint: np.ndarray | float | None = None) -> np.ndarray:
-        """Random round spots: about ``prob`` of the lattice cells (edge ``cell`` mm) hold one
-        spot of radius in ``[rmin, rmax]`` mm. Returns coverage in [0, 1]: a smooth disc, widened
-        to the texel footprint with its strength scaled down by the area ratio."""
-        q = p / cell + self.offsets[layer % len(self.offsets)]
-        i = np.floor(q)
-        f = q - i
-        i = i.astype(np.int64)
-        seed = (self.seed + 0x2545F4914F6CDD1D * (layer + 1)) & 0xFFFFFFFFFFFFFFFF
-        h = _hash_u64(i[:, 0], i[:, 1], i[:, 2], seed)
-        present = _u01(h, 0, 10) < prob
-        r = (rmin + (rmax - rmin) * _u01(h, 10, 10)) / cell
-        # Centres jittered within [r, 1 - r] so that a spot never leaves its cell.
-        c = np.stack([_u01(h, 20, 12), _u01(h, 32, 12), _u01(h, 44, 12)], axis=1)
-        c = r[:, None] + (1.0 - 2.0 * r[:, None]) * c
-        d = np.linalg.norm(f - c, axis=1)  # in cells
-        if footprint is not None:
-            fp = np.asarray(footprint) / cell * 0.5
-            r_eff = np.maximum(r, fp)
-            gain = (r / r_eff) ** 2
-        else:
-            r_eff, gain = r, 1.0
-        cov = _smoothstep(1.0, 0.6, d / r_eff) * gain
-        return np.where(present, cov, 0.0)
-
-
-def _resolve(scale: float, footprint) -> np.ndarray | float:
-    """How much of a feature of size ``scale`` survives at a texel footprint (1 = resolved)."""
-    if footprint is None:
-        return 1.0
-    return np.clip((scale / np.maximum(footprint, 1e-6) - 0.5) / 1.0, 0.0, 1.0)
-
-
-def _smoothstep(e0, e1, x):
-    t = np.clip((x - e0) / (e1 - e0), 0.0, 1.0)
-    return t * t * (3.0 - 2.0 * t)
-
-
-def _softplus(x, k):
-    """Smooth max(x, 0) with a knee of width ~``k``."""
-    return k * np.logaddexp(0.0, np.asarray(x) / k)
-
-
-def _gauss(d2):
-    return np.exp(-0.5 * d2)
-
-
-def _mix(a, b, t):
-    """Per-texel blend of colours ``a`` (N,3) towards ``b`` (N,3) or (3,) by ``t`` (N,)."""
-    t = np.asarray(t)[..., None]
-    return a + (b - a) * t
-
-
 def _fit_eyeball(pts: np.ndarray, eye: np.ndarray):
     """Robust sphere fit of an eyeball among ``pts`` (face frame, mm) near the eye landmark.
 
@@ -365,46 +222,15 @@ def _fit_eyeball(pts: np.ndarray, eye: np.ndarray):
         inl = np.abs(d - r) < tol
         if inl.sum() < 20:
             return None
-        c, r = _sphere_fit(cand[inl])
+        c, r = sphere_fit(cand[inl])
     if not 6.0 < r < 20.0:
         return None
-    return c, r
-
-
-def _sphere_fit(p: np.ndarray):
-    a = np.c_[2.0 * p, np.ones(len(p))]
-    b = (p * p).sum(1)
-    x, *_ = np.linalg.lstsq(a, b, rcond=None)
-    c = x[:3]
-    r = float(np.sqrt(max(x[3] + c @ c, 1e-12)))
     return c, r
 
 
 # --------------------------------------------------------------------------------------------
 # Main
 # --------------------------------------------------------------------------------------------
-def _texel_footprint(positions: np.ndarray, valid: np.ndarray) -> np.ndarray:
-    """Approximate edge length (mm) of every texel on the surface, from neighbour distances."""
-    S = valid.shape[0]
-    fp = np.full((S, S), np.nan)
-    dr = np.full((S, S), np.nan)
-    dc = np.full((S, S), np.nan)
-    both = valid[1:, :] & valid[:-1, :]
-    d = np.linalg.norm(positions[1:, :] - positions[:-1, :], axis=-1)
-    dr[:-1][both] = d[both]
-    both = valid[:, 1:] & valid[:, :-1]
-    d = np.linalg.norm(positions[:, 1:] - positions[:, :-1], axis=-1)
-    dc[:, :-1][both] = d[both]
-    with np.errstate(all="ignore"):
-        fp = np.fmax(dr, dc)
-    vals = fp[valid & np.isfinite(fp)]
-    med = float(np.median(vals)) if vals.size else 1.0
-    # Seams make neighbour texels far apart in 3D: ignore jumps, use the median there.
-    bad = ~np.isfinite(fp) | (fp > 4.0 * med)
-    fp[bad] = med
-    return np.clip(fp, 0.05, 20.0)
-
-
 def albedo_from_texels(
     positions: np.ndarray,
     valid: np.ndarray,
@@ -449,7 +275,7 @@ def albedo_from_texels(
     if missing:
         raise KeyError(f"albedo_from_texels needs the landmarks {missing}")
     prm = params if params is not None else albedo_params(seed, styles=styles)
-    noise = _Noise(prm)
+    noise = Noise(prm.noise_offsets, prm.hash_seed)
 
     out = np.zeros((S, S, 3), dtype=np.float64)
     if not valid.any():
@@ -458,7 +284,7 @@ def albedo_from_texels(
 
     P = positions[valid]  # (N, 3)
     N = P.shape[0]
-    fp_img = _texel_footprint(positions, valid)
+    fp_img = texel_footprint(positions, valid)
     fp = fp_img[valid]
     labels = {k: np.asarray(v, dtype=bool)[valid] for k, v in part_labels.items()
               if np.asarray(v).shape == (S, S)}
@@ -504,7 +330,7 @@ def albedo_from_texels(
     # Redness: cheeks, nose, chin, ears, forehead a touch.
     def blob(center, sig):
         d = (L - center) / np.asarray(sig)
-        return _gauss((d * d).sum(1))
+        return gauss((d * d).sum(1))
 
     eL, eR = LM["eye_L"], LM["eye_R"]
     nose = LM["nose_tip"]
@@ -516,10 +342,10 @@ def albedo_from_texels(
     red += 1.0 * blob(nose + [0, 0, -4.0], (0.17 * iod, 0.16 * iod, 10.0))
     red += 0.35 * blob(LM["chin"] + [0, 0, -3.0], (0.25 * iod, 0.15 * iod, 12.0))
     # Ears: lateral, between eye and mouth height, behind the eyes.
-    ear_x = _smoothstep(0.95 * iod, 1.1 * iod, np.abs(L[:, 0]))
-    ear_y = (_smoothstep(mc[1] * 0.9, mc[1] * 0.5, L[:, 1])
-             * _smoothstep(0.55 * iod, 0.2 * iod, L[:, 1]))
-    red += 0.6 * ear_x * ear_y * _smoothstep(-10.0, -40.0, L[:, 2])
+    ear_x = smoothstep(0.95 * iod, 1.1 * iod, np.abs(L[:, 0]))
+    ear_y = (smoothstep(mc[1] * 0.9, mc[1] * 0.5, L[:, 1])
+             * smoothstep(0.55 * iod, 0.2 * iod, L[:, 1]))
+    red += 0.6 * ear_x * ear_y * smoothstep(-10.0, -40.0, L[:, 2])
     if "nose" in labels:
         red += 0.3 * labels["nose"]
     red = red * prm.redness + red_blotch * (0.3 + 0.5 * prm.redness)
@@ -566,7 +392,7 @@ def albedo_from_texels(
                 rad = rng.uniform(0.6, 1.5)
                 d = np.linalg.norm(P - c, axis=1)
                 gain = np.clip(2 * (rad / np.maximum(fp, rad)) ** 2, 0, 1)
-                m = _smoothstep(rad, rad * 0.6, d) * gain
+                m = smoothstep(rad, rad * 0.6, d) * gain
                 col *= np.exp(-np.outer(m * 0.8, [0.7, 1.0, 1.2]))
 
     # Pores and fine grain (strongest on nose, cheeks, forehead).
@@ -601,16 +427,16 @@ def albedo_from_texels(
                                     + 0.06 * np.exp(-((np.abs(s) - 0.28) / 0.12) ** 2))
     hl = (0.36 * mw) * a ** 0.5
     edge = 0.9
-    upper = _smoothstep(-0.5, 0.2, dy) * _smoothstep(hu + edge, hu - edge, dy)
-    lower = _smoothstep(0.5, -0.2, dy) * _smoothstep(-hl - edge, -hl + edge, dy)
-    lipm = np.clip(upper + lower, 0.0, 1.0) * _smoothstep(1.12, 0.98, np.abs(s))
-    front = _smoothstep(-9.0, -5.0, dz)  # lip surface, not the mouth cavity behind it
+    upper = smoothstep(-0.5, 0.2, dy) * smoothstep(hu + edge, hu - edge, dy)
+    lower = smoothstep(0.5, -0.2, dy) * smoothstep(-hl - edge, -hl + edge, dy)
+    lipm = np.clip(upper + lower, 0.0, 1.0) * smoothstep(1.12, 0.98, np.abs(s))
+    front = smoothstep(-9.0, -5.0, dz)  # lip surface, not the mouth cavity behind it
     lipm *= front
     # Inner (wet) lip surfaces curling into the mouth, and the cavity behind: seen from the
     # front they lie within the lips' outline.
-    outline = (_smoothstep(-hl - 0.5, -hl + 1.5, dy) * _smoothstep(hu + 0.5, hu - 1.5, dy)
-               * _smoothstep(1.1, 0.95, np.abs(s)))
-    inner = outline * _smoothstep(-3.0, -6.0, dz) * _smoothstep(-14.0, -9.0, dz)
+    outline = (smoothstep(-hl - 0.5, -hl + 1.5, dy) * smoothstep(hu + 0.5, hu - 1.5, dy)
+               * smoothstep(1.1, 0.95, np.abs(s)))
+    inner = outline * smoothstep(-3.0, -6.0, dz) * smoothstep(-14.0, -9.0, dz)
 
     # ---------------------------------------------------------------- stubble
     if prm.stubble > 0:
@@ -618,17 +444,17 @@ def albedo_from_texels(
         lat = np.abs(L[:, 0])
         cw = max(0.5 * (xs[2] - xs[0]), 1.0)
         # Beard line on the cheeks: from the mouth corners rising towards the sideburns.
-        yb = mc[1] + 0.6 * _softplus(lat - 0.8 * cw, 4.0) + 2.5 * _softplus(lat - 0.95 * iod, 3.0)
-        zone = _smoothstep(yb + 3.0, yb - 3.0, L[:, 1])
+        yb = mc[1] + 0.6 * softplus(lat - 0.8 * cw, 4.0) + 2.5 * softplus(lat - 0.95 * iod, 3.0)
+        zone = smoothstep(yb + 3.0, yb - 3.0, L[:, 1])
         # Moustache: upper lip up to the nose base.
         top = nose[1] - 0.19 * iod + 1.0
-        ul = _smoothstep(top + 1.5, top - 2.5, L[:, 1]) * _smoothstep(1.25 * cw, 0.7 * cw, lat)
+        ul = smoothstep(top + 1.5, top - 2.5, L[:, 1]) * smoothstep(1.25 * cw, 0.7 * cw, lat)
         zone = np.maximum(zone, ul)
-        zone *= _smoothstep(chin[1] - 42.0, chin[1] - 28.0, L[:, 1])  # down under the chin
-        zone *= _smoothstep(1.2 * iod, 1.05 * iod, lat)  # stop at the ears
-        zone *= _smoothstep(-90.0, -60.0, L[:, 2] - chin[2])  # not the nape
-        lip_ext = (_smoothstep(-hl - 2.5, -hl + 0.5, dy) * _smoothstep(hu + 2.5, hu - 0.5, dy)
-                   * _smoothstep(1.25, 1.05, np.abs(s)))
+        zone *= smoothstep(chin[1] - 42.0, chin[1] - 28.0, L[:, 1])  # down under the chin
+        zone *= smoothstep(1.2 * iod, 1.05 * iod, lat)  # stop at the ears
+        zone *= smoothstep(-90.0, -60.0, L[:, 2] - chin[2])  # not the nape
+        lip_ext = (smoothstep(-hl - 2.5, -hl + 0.5, dy) * smoothstep(hu + 2.5, hu - 0.5, dy)
+                   * smoothstep(1.25, 1.05, np.abs(s)))
         zone *= 1.0 - lip_ext * front
         idx = np.nonzero(zone > 0.02)[0]
         if idx.size:
@@ -636,43 +462,43 @@ def albedo_from_texels(
             dens = zone[idx] * prm.stubble * (0.75 + 0.25 * noise.value(P[idx] / 6.0, layer=9))
             shade = dens * (0.35 + 0.65 * np.clip(sp * 3.0, 0, 1))
             stub_col = prm.hair * 0.5 + np.array([0.003, 0.004, 0.006])
-            col[idx] = _mix(col[idx], stub_col, np.clip(shade * 0.6, 0, 0.85))
+            col[idx] = mix(col[idx], stub_col, np.clip(shade * 0.6, 0, 0.85))
 
     lipc = prm.skin * prm.lip_tint
     lip_var = 1.0 + 0.10 * noise.fbm(P, 4.0, 2, layer=10)
     # Vertical lip creases: high frequency across x, low along y.
     crease = noise.value(np.c_[L[:, 0] / 0.7, L[:, 1] / 3.0, L[:, 2] / 3.0], layer=11)
-    crease_res = _resolve(0.7, fp)
+    crease_res = resolved(0.7, fp)
     lip_col = lipc[None, :] * (lip_var * (1.0 - 0.16 * crease * crease_res))[:, None]
     # Darker towards the line where the lips meet.
-    lip_col *= (1.0 - 0.25 * _smoothstep(3.0, 0.5, np.abs(dy)))[:, None]
-    col = _mix(col, lip_col, lipm)
+    lip_col *= (1.0 - 0.25 * smoothstep(3.0, 0.5, np.abs(dy)))[:, None]
+    col = mix(col, lip_col, lipm)
     inner_col = lipc * np.array([0.75, 0.55, 0.6])
-    col = _mix(col, np.broadcast_to(inner_col, (N, 3)), inner * (1 - lipm))
+    col = mix(col, np.broadcast_to(inner_col, (N, 3)), inner * (1 - lipm))
 
     # Mouth-interior band (about 1.5 mm tall) along the line between the corners.
     band_h = 0.75 * (0.35 + 0.65 * np.clip(1.0 - np.abs(s) ** 6, 0, 1))
-    band = (_smoothstep(band_h + 0.25, band_h - 0.15, np.abs(dy))
-            * _smoothstep(1.02, 0.96, np.abs(s)))
-    band *= _smoothstep(-7.0, -4.0, dz)
+    band = (smoothstep(band_h + 0.25, band_h - 0.15, np.abs(dy))
+            * smoothstep(1.02, 0.96, np.abs(s)))
+    band *= smoothstep(-7.0, -4.0, dz)
     interior = np.array([0.035, 0.006, 0.006])
     band_col = np.broadcast_to(interior, (N, 3)).copy()
     # A hint of the upper incisors: upper half of the band, near the middle, tooth gaps.
     ax = np.abs(x - xs[1])
     edges = np.array([0.0, 8.5, 15.0, 22.0, 28.5]) * (mw / 25.0)
     gap = np.min(np.abs(ax[:, None] - edges[None, :]), axis=1)
-    tooth = _smoothstep(0.05, 0.45, dy) * _smoothstep(0.75, 0.3, np.abs(s)) \
-        * _smoothstep(0.2, 0.7, gap)
-    band_col = _mix(band_col, np.array([0.30, 0.27, 0.22]), 0.45 * tooth)
-    col = _mix(col, band_col, band)
+    tooth = smoothstep(0.05, 0.45, dy) * smoothstep(0.75, 0.3, np.abs(s)) \
+        * smoothstep(0.2, 0.7, gap)
+    band_col = mix(band_col, np.array([0.30, 0.27, 0.22]), 0.45 * tooth)
+    col = mix(col, band_col, band)
 
     # Mouth cavity: texels well behind the lips.
-    cavity = outline * _smoothstep(-8.0, -12.0, dz)
+    cavity = outline * smoothstep(-8.0, -12.0, dz)
     if "mouth" in labels:
-        cavity = np.maximum(cavity, labels["mouth"] * _smoothstep(-4.0, -8.0, dz))
+        cavity = np.maximum(cavity, labels["mouth"] * smoothstep(-4.0, -8.0, dz))
     cav_var = 1.0 + 0.15 * noise.fbm(P, 3.0, 2, layer=12)
     cav_col = np.array([0.16, 0.035, 0.035]) * cav_var[:, None]
-    col = _mix(col, cav_col, np.clip(cavity, 0, 1) * (1 - band))
+    col = mix(col, cav_col, np.clip(cavity, 0, 1) * (1 - band))
     if "teeth" in labels:
         t = labels["teeth"]
         tooth_var = 1.0 + 0.06 * noise.fbm(P[t], 2.0, 2, layer=13)
@@ -699,11 +525,11 @@ def albedo_from_texels(
         yc = yc - prm.brow_arch * (1.0 - u0 ** 2)
         th = prm.brow_thickness * (1.0 - 0.72 * np.clip(t, 0, 1) ** 1.3)
         # Medial brow head sits a little lower.
-        yc = yc - 1.5 * _smoothstep(0.25, 0.0, t)
+        yc = yc - 1.5 * smoothstep(0.25, 0.0, t)
         dist = np.abs(by - yc - 0.1 * th)
         fuzz = 1.5 * (noise.value(P[idx] / 1.5, layer=14) - 0.5)
-        m = _smoothstep(0.5 * th + 1.2, 0.5 * th - 1.0, dist + fuzz)
-        m *= _smoothstep(-0.05, 0.06, t) * _smoothstep(1.05, 0.9, t)
+        m = smoothstep(0.5 * th + 1.2, 0.5 * th - 1.0, dist + fuzz)
+        m *= smoothstep(-0.05, 0.06, t) * smoothstep(1.05, 0.9, t)
         # Hair direction: up at the medial end, lateral in the body, slightly down at the tail.
         ang = np.deg2rad(np.interp(t, [0.0, 0.15, 0.35, 0.8, 1.0], [80, 55, 20, 5, -15]))
         ca, sa = np.cos(ang), np.sin(ang)
@@ -719,7 +545,7 @@ def albedo_from_texels(
         dens = m * prm.brow_density
         cover = np.clip(dens * (0.35 + 0.9 * hairs), 0, 1)
         brow_col = prm.hair * (0.7 if prm.hair_name in ("blond", "dark_blond", "grey") else 0.9)
-        col[idx] = _mix(col[idx], brow_col, cover)
+        col[idx] = mix(col[idx], brow_col, cover)
 
     # ---------------------------------------------------------------- eyes
     eye_hair = np.minimum(prm.hair, 0.05) * 0.5
@@ -748,11 +574,11 @@ def albedo_from_texels(
             hug = ~ball & (along > 0.25 * r) & (dsurf < 4.0) & (dsurf > -6.0)
             idx = np.nonzero(hug)[0]
             if idx.size:
-                lash = (_smoothstep(3.0, 0.5, dsurf[idx])
-                        * _smoothstep(0.25 * r, 0.5 * r, along[idx]))
-                col[idx] = _mix(col[idx], eye_hair, 0.75 * lash)
-                deep = _smoothstep(0.5, -2.0, dsurf[idx])
-                col[idx] = _mix(col[idx], prm.skin * np.array([0.8, 0.45, 0.45]), 0.6 * deep)
+                lash = (smoothstep(3.0, 0.5, dsurf[idx])
+                        * smoothstep(0.25 * r, 0.5 * r, along[idx]))
+                col[idx] = mix(col[idx], eye_hair, 0.75 * lash)
+                deep = smoothstep(0.5, -2.0, dsurf[idx])
+                col[idx] = mix(col[idx], prm.skin * np.array([0.8, 0.45, 0.45]), 0.6 * deep)
         else:
             rel = L - e
             dxl = rel[:, 0] * (1.0 if side == "L" else -1.0)  # lateral positive
@@ -778,8 +604,8 @@ def albedo_from_texels(
             idx = np.nonzero(ring)[0]
             if idx.size:
                 w_up = np.where(yy[idx] >= 0, 0.85, 0.45)
-                lash = w_up * _smoothstep(1.45, 1.0, opening[idx])
-                col[idx] = _mix(col[idx], eye_hair, lash)
+                lash = w_up * smoothstep(1.45, 1.0, opening[idx])
+                col[idx] = mix(col[idx], eye_hair, lash)
 
     # ---------------------------------------------------------------- scalp hair
     hair = labels.get("hair")
@@ -806,10 +632,10 @@ def albedo_from_texels(
         fph = fp[idx]
         n_strand = int(round(2 * np.pi * rmean * 0.6 / 0.35))
         ang_c = phi / (2 * np.pi) * n_strand
-        strand = _periodic_value(noise, ang_c, theta * rmean / 6.0, n_strand, layer=20)
-        strand2 = _periodic_value(noise, ang_c * 0.37, theta * rmean / 11.0,
+        strand = noise.periodic(ang_c, theta * rmean / 6.0, n_strand, layer=20)
+        strand2 = noise.periodic(ang_c * 0.37, theta * rmean / 11.0,
                                   max(1, int(round(n_strand * 0.37))), layer=21)
-        clump = _periodic_value(noise, ang_c / 9.0, theta * rmean / 25.0,
+        clump = noise.periodic(ang_c / 9.0, theta * rmean / 25.0,
                                 max(1, int(round(n_strand / 9.0))), layer=22)
         res = np.clip(0.5 / np.maximum(fph, 1e-3), 0.15, 1.0)
         shade = 1.0 + res * (0.55 * (strand - 0.5) + 0.35 * (strand2 - 0.5)) + 0.35 * (clump - 0.5)
@@ -823,8 +649,8 @@ def albedo_from_texels(
         hair_img[valid] = hair
         d_in = distance_transform_edt(hair_img)[valid][idx] * fph  # mm inside the part
         edge_noise = noise.value(P[idx] / 2.0, layer=23)
-        alpha = _smoothstep(0.0, 6.0, d_in + 3.0 * (edge_noise - 0.5) + 2.0 * (strand - 0.5))
-        col[idx] = _mix(col[idx], hc, np.clip(0.15 + alpha, 0, 1))
+        alpha = smoothstep(0.0, 6.0, d_in + 3.0 * (edge_noise - 0.5) + 2.0 * (strand - 0.5))
+        col[idx] = mix(col[idx], hc, np.clip(0.15 + alpha, 0, 1))
 
     if prm.style is not None:
         from pica_mi.synth.styles import FaceFrame, paint_styles
@@ -840,29 +666,7 @@ def albedo_from_texels(
     return np.clip(out, 0.0, MAX_ALBEDO).astype(np.float32)
 
 
-def _periodic_value(noise: _Noise, a: np.ndarray, b: np.ndarray, period: int, layer: int):
-    """2D value noise in (a, b), periodic in ``a`` with the integer ``period``."""
-    seed = (noise.seed + 0x9E3779B97F4A7C15 * (layer + 3)) & 0xFFFFFFFFFFFFFFFF
-    off = noise.offsets[layer % len(noise.offsets)]
-    b = b + off[1]
-    ia = np.floor(a)
-    ib = np.floor(b)
-    fa, fb = a - ia, b - ib
-    ia, ib = ia.astype(np.int64), ib.astype(np.int64)
-    ua = fa * fa * (3 - 2 * fa)
-    ub = fb * fb * (3 - 2 * fb)
-    out = np.zeros(a.shape[0])
-    z = np.zeros_like(ia)
-    for da in (0, 1):
-        wa = ua if da else 1 - ua
-        for db in (0, 1):
-            wb = ub if db else 1 - ub
-            h = _hash_u64(np.mod(ia + da, period), ib + db, z, seed)
-            out += wa * wb * _u01(h)
-    return out
-
-
-def _eye_colour(rho, phi, P, fp, prm: AlbedoParams, noise: _Noise, side: str):
+def _eye_colour(rho, phi, P, fp, prm: AlbedoParams, noise: Noise, side: str):
     """Sclera / iris / pupil colours at distance ``rho`` (mm) from the optical axis."""
     n = rho.shape[0]
     r_iris = 6.0
@@ -871,24 +675,24 @@ def _eye_colour(rho, phi, P, fp, prm: AlbedoParams, noise: _Noise, side: str):
     sclera = np.array([0.72, 0.66, 0.60]) * (1.0 + 0.03 * noise.fbm(P, 3.0, 2, layer=30))[:, None]
     vein_n = noise.value(P / 0.8, layer=31)
     veins = (np.clip(1.0 - np.abs(2.0 * vein_n - 1.0) * 6.0, 0, 1)
-             * _smoothstep(r_iris + 1.5, r_iris + 6.0, rho))
-    sclera = _mix(sclera, np.array([0.55, 0.22, 0.20]), 0.35 * veins * _resolve(0.8, fp))
+             * smoothstep(r_iris + 1.5, r_iris + 6.0, rho))
+    sclera = mix(sclera, np.array([0.55, 0.22, 0.20]), 0.35 * veins * resolved(0.8, fp))
     # darker towards the corners
-    sclera *= (1.0 - 0.25 * _smoothstep(r_iris + 2.0, r_iris + 9.0, rho))[:, None]
+    sclera *= (1.0 - 0.25 * smoothstep(r_iris + 2.0, r_iris + 9.0, rho))[:, None]
     # Iris: radial streaks (angular high frequency), collarette, limbal ring.
     ang = (phi / (2 * np.pi)) * 90.0
     k = 40 if side == "L" else 41
-    streak = _periodic_value(noise, ang, rho / 1.2, 90, layer=k)
-    streak2 = _periodic_value(noise, ang * (2.0 / 3.0), rho / 0.7, 60, layer=k + 2)
+    streak = noise.periodic(ang, rho / 1.2, 90, layer=k)
+    streak2 = noise.periodic(ang * (2.0 / 3.0), rho / 0.7, 60, layer=k + 2)
     tr = np.clip((rho - r_pupil) / max(r_iris - r_pupil, 1e-3), 0, 1)
-    collar = _smoothstep(0.25, 0.45, tr)
-    iris = _mix(np.broadcast_to(prm.iris_inner, (n, 3)), prm.iris_outer, collar)
+    collar = smoothstep(0.25, 0.45, tr)
+    iris = mix(np.broadcast_to(prm.iris_inner, (n, 3)), prm.iris_outer, collar)
     iris = iris * (0.6 + 0.8 * streak * 0.7 + 0.3 * streak2)[:, None]
-    iris = _mix(iris, iris * 0.35, _smoothstep(0.78, 1.0, tr))  # limbal ring
+    iris = mix(iris, iris * 0.35, smoothstep(0.78, 1.0, tr))  # limbal ring
     pupil = np.array([0.008, 0.007, 0.007])
     c = sclera
-    c = _mix(c, iris, _smoothstep(r_iris + 0.25, r_iris - 0.25, rho))
-    c = _mix(c, np.broadcast_to(pupil, (n, 3)), _smoothstep(r_pupil + 0.2, r_pupil - 0.2, rho))
+    c = mix(c, iris, smoothstep(r_iris + 0.25, r_iris - 0.25, rho))
+    c = mix(c, np.broadcast_to(pupil, (n, 3)), smoothstep(r_pupil + 0.2, r_pupil - 0.2, rho))
     return c
 
 

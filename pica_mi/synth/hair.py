@@ -28,6 +28,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from pica_mi.synth.paint import smoothstep, sphere_fit
+
 __all__ = ["HairVolume", "hair_volume", "hair_weights", "scalp_center", "displace_hair"]
 
 _STREAM = 0x4A1E
@@ -78,23 +80,19 @@ def hair_weights(vertices: np.ndarray, hair_index: np.ndarray, ramp_mm: float) -
     nearest vertex outside it) inside."""
     from scipy.spatial import cKDTree
 
-    from pica_mi.synth.albedo import _smoothstep
-
     n = len(vertices)
     inside = np.zeros(n, bool)
     inside[np.asarray(hair_index, np.int64)] = True
     w = np.zeros(n)
     if inside.any() and (~inside).any():
         dist, _ = cKDTree(vertices[~inside]).query(vertices[inside])
-        w[inside] = _smoothstep(0.0, ramp_mm, dist)
+        w[inside] = smoothstep(0.0, ramp_mm, dist)
     return w
 
 
 def scalp_center(vertices: np.ndarray, hair_index: np.ndarray) -> np.ndarray:
     """(3,) centre of the sphere fitted (least squares) to the hair part's vertices."""
-    from pica_mi.synth.albedo import _sphere_fit
-
-    c, _ = _sphere_fit(np.asarray(vertices, np.float64)[np.asarray(hair_index, np.int64)])
+    c, _ = sphere_fit(np.asarray(vertices, np.float64)[np.asarray(hair_index, np.int64)])
     return c
 
 

@@ -25,7 +25,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from pica_mi.synth.albedo import _mix, _smoothstep, _softplus
+from pica_mi.synth.paint import Noise, mix, smoothstep, softplus
 
 __all__ = ["StyleParams", "style_params", "paint_styles", "BEARDS"]
 
@@ -133,29 +133,29 @@ def _beard_zone(st: StyleParams, f: FaceFrame) -> np.ndarray:
     mw = f.mouth_half_width
     # Upper lip up to the nose base, a little past the mouth corners.
     top = nose[1] - 0.19 * iod + 1.0
-    moustache = (_smoothstep(top + 1.5, top - 2.0, y) * _smoothstep(f.upper_lip - 0.5,
-                                                                      f.upper_lip + 1.5, f.mouth_dy)
-                 * _smoothstep(1.25 * mw, 1.0 * mw, lat))
+    moustache = (smoothstep(top + 1.5, top - 2.0, y)
+                 * smoothstep(f.upper_lip - 0.5, f.upper_lip + 1.5, f.mouth_dy)
+                 * smoothstep(1.25 * mw, 1.0 * mw, lat))
     # Chin under the lower lip, about as wide as the mouth, down under the chin.
-    goatee = (_smoothstep(-f.lower_lip + 0.5, -f.lower_lip - 2.0, f.mouth_dy)
-              * _smoothstep(0.95 * mw, 0.7 * mw, lat)
-              * _smoothstep(chin[1] - 24.0, chin[1] - 12.0, y))
+    goatee = (smoothstep(-f.lower_lip + 0.5, -f.lower_lip - 2.0, f.mouth_dy)
+              * smoothstep(0.95 * mw, 0.7 * mw, lat)
+              * smoothstep(chin[1] - 24.0, chin[1] - 12.0, y))
     if st.beard == "moustache":
         zone = moustache
     elif st.beard == "goatee":
         zone = goatee
     elif st.beard == "circle":
         # moustache and goatee joined around the mouth corners
-        sides = (_smoothstep(1.2 * mw, 1.0 * mw, lat) * _smoothstep(0.8 * mw, 0.95 * mw, lat)
-                 * _smoothstep(top, top - 3.0, y) * _smoothstep(chin[1] - 5.0, chin[1] + 5.0, y))
+        sides = (smoothstep(1.2 * mw, 1.0 * mw, lat) * smoothstep(0.8 * mw, 0.95 * mw, lat)
+                 * smoothstep(top, top - 3.0, y) * smoothstep(chin[1] - 5.0, chin[1] + 5.0, y))
         zone = np.maximum(np.maximum(moustache, goatee), sides)
     elif st.beard == "full":
-        yb = (mc[1] + st.beard_line + 0.6 * _softplus(lat - 0.8 * mw, 4.0)
-              + 2.5 * _softplus(lat - 0.95 * iod, 3.0))
-        cheeks = _smoothstep(yb + 3.0, yb - 3.0, y)
-        cheeks *= _smoothstep(chin[1] - 45.0, chin[1] - 30.0, y)
-        cheeks *= _smoothstep(1.2 * iod, 1.05 * iod, lat)  # stop at the ears
-        cheeks *= _smoothstep(-90.0, -60.0, z - chin[2])  # not the nape
+        yb = (mc[1] + st.beard_line + 0.6 * softplus(lat - 0.8 * mw, 4.0)
+              + 2.5 * softplus(lat - 0.95 * iod, 3.0))
+        cheeks = smoothstep(yb + 3.0, yb - 3.0, y)
+        cheeks *= smoothstep(chin[1] - 45.0, chin[1] - 30.0, y)
+        cheeks *= smoothstep(1.2 * iod, 1.05 * iod, lat)  # stop at the ears
+        cheeks *= smoothstep(-90.0, -60.0, z - chin[2])  # not the nape
         zone = np.maximum(np.maximum(moustache, goatee), cheeks)
     else:
         return np.zeros(L.shape[0])
@@ -163,12 +163,12 @@ def _beard_zone(st: StyleParams, f: FaceFrame) -> np.ndarray:
     return zone * _not_parts(f, ("eye_L", "eye_R", "hair", "mouth", "teeth"))
 
 
-def paint_styles(col: np.ndarray, st: StyleParams, f: FaceFrame, noise, hair: np.ndarray,
+def paint_styles(col: np.ndarray, st: StyleParams, f: FaceFrame, noise: Noise, hair: np.ndarray,
                  skin: np.ndarray) -> np.ndarray:
     """Paint ``st`` over the texel colours ``col`` (N, 3), returning the new colours.
 
-    ``noise`` is the identity's noise source (``value(q, layer)``, ``fbm(p, scale, octaves,
-    layer, footprint)``), ``hair`` and ``skin`` its base colours (3,)."""
+    ``noise`` is the identity's :class:`pica_mi.synth.paint.Noise` (``value(q, layer)``,
+    ``fbm(p, scale, octaves, layer, footprint)``), ``hair`` and ``skin`` its base colours (3,)."""
     col = col.copy()
     L, LM, iod, P, fp = f.L, f.landmarks, f.iod, f.P, f.footprint
     N = L.shape[0]
@@ -185,7 +185,7 @@ def paint_styles(col: np.ndarray, st: StyleParams, f: FaceFrame, noise, hair: np
         edge = noise.value(P[idx] / 2.5, layer=62)
         dens = np.clip(zone[idx] * st.beard_density * (1.15 + 0.5 * (edge - 0.5)), 0, 1)
         beard_col = hair * 0.75 * np.clip(0.7 + 0.6 * strokes + 0.3 * (clumps - 0.5), 0.4, 1.6)[:, None]
-        col[idx] = _mix(col[idx], beard_col, np.clip(dens * (0.8 + 0.2 * strokes), 0, 0.95))
+        col[idx] = mix(col[idx], beard_col, np.clip(dens * (0.8 + 0.2 * strokes), 0, 0.95))
 
     # ------------------------------------------------------------- fringe
     if st.fringe > 0:
@@ -196,9 +196,9 @@ def paint_styles(col: np.ndarray, st: StyleParams, f: FaceFrame, noise, hair: np
         y_edge = (hairline - st.fringe + st.fringe_sweep * 0.2 * L[:, 0]
                   + 4.0 * (edge - 0.5))
         y_edge = np.maximum(y_edge, brow_y + 5.0)
-        m = _smoothstep(y_edge - 1.5, y_edge + 2.5, L[:, 1])
-        m *= _smoothstep(1.05 * iod, 0.9 * iod, np.abs(L[:, 0]))
-        m *= _smoothstep(-45.0, -25.0, L[:, 2] - fh[2])  # the front of the head
+        m = smoothstep(y_edge - 1.5, y_edge + 2.5, L[:, 1])
+        m *= smoothstep(1.05 * iod, 0.9 * iod, np.abs(L[:, 0]))
+        m *= smoothstep(-45.0, -25.0, L[:, 2] - fh[2])  # the front of the head
         m *= _not_parts(f, ("eye_L", "eye_R"))
         idx = np.nonzero(m > 0.02)[0]
         if idx.size:
@@ -208,7 +208,7 @@ def paint_styles(col: np.ndarray, st: StyleParams, f: FaceFrame, noise, hair: np
             across = q[:, 0] - st.fringe_sweep * 0.3 * q[:, 1]
             strands = noise.value(np.c_[across / wid, q[:, 1] / 6.0, q[:, 2] / 3.0], layer=64)
             shade = np.clip(0.75 + 0.5 * strands, 0.4, 1.6)
-            col[idx] = _mix(col[idx], hair * shade[:, None], np.clip(m[idx], 0, 0.97))
+            col[idx] = mix(col[idx], hair * shade[:, None], np.clip(m[idx], 0, 0.97))
 
     # ------------------------------------------------------------- make-up
     if st.makeup > 0:
@@ -218,14 +218,14 @@ def paint_styles(col: np.ndarray, st: StyleParams, f: FaceFrame, noise, hair: np
             d = L - e
             lid = (np.exp(-0.5 * ((d[:, 0] / (0.28 * iod)) ** 2 + ((d[:, 1] - 0.13 * iod)
                                                                    / (0.09 * iod)) ** 2))
-                   * _smoothstep(-2.0, 2.0, d[:, 1]) * _smoothstep(-18.0, -6.0, d[:, 2]))
-            col = _mix(col, st.eyeshadow, np.clip(st.makeup * 1.1 * lid * ok, 0, 0.9))
+                   * smoothstep(-2.0, 2.0, d[:, 1]) * smoothstep(-18.0, -6.0, d[:, 2]))
+            col = mix(col, st.eyeshadow, np.clip(st.makeup * 1.1 * lid * ok, 0, 0.9))
             liner = (np.exp(-0.5 * ((d[:, 0] / (0.24 * iod)) ** 2 + ((d[:, 1] - 0.085 * iod)
                                                                      / 1.2) ** 2))
-                     * _smoothstep(-18.0, -6.0, d[:, 2]))
-            col = _mix(col, np.array([0.012, 0.010, 0.010]), np.clip(st.makeup * liner * ok, 0, 0.9))
+                     * smoothstep(-18.0, -6.0, d[:, 2]))
+            col = mix(col, np.array([0.012, 0.010, 0.010]), np.clip(st.makeup * liner * ok, 0, 0.9))
         if st.lipstick is not None:
-            col = _mix(col, st.lipstick, np.clip(st.makeup * 1.1 * f.lips, 0, 0.95))
+            col = mix(col, st.lipstick, np.clip(st.makeup * 1.1 * f.lips, 0, 0.95))
 
     # ------------------------------------------------------------- skin mark
     if st.mark != "none":
@@ -244,7 +244,7 @@ def paint_styles(col: np.ndarray, st: StyleParams, f: FaceFrame, noise, hair: np
             rough = noise.fbm(P[near], 0.6 * r, 3, layer=9, footprint=fp[near])
             r_eff = r * (1.0 + 0.35 * rough)
             m = np.zeros(N)
-            m[near] = _smoothstep(r_eff, 0.8 * r_eff, d[near])
+            m[near] = smoothstep(r_eff, 0.8 * r_eff, d[near])
             m *= _not_parts(f, ("eye_L", "eye_R", "mouth", "teeth"))
             if st.mark == "cafe_au_lait":
                 col *= np.exp(-np.outer(0.7 * m, [0.45, 0.75, 1.05]))
@@ -252,5 +252,5 @@ def paint_styles(col: np.ndarray, st: StyleParams, f: FaceFrame, noise, hair: np
                 col *= np.exp(-np.outer(m, [0.15, 1.1, 0.8]))
             else:  # vitiligo: pigment gone, the lightest skin tone with a pink cast
                 pale = np.maximum(skin, np.array([0.80, 0.62, 0.55]))
-                col = _mix(col, pale, 0.9 * m)
+                col = mix(col, pale, 0.9 * m)
     return col
