@@ -350,3 +350,21 @@ class Camera:
     def from_dict(cls, d: dict) -> "Camera":
         return cls(d["id"], d["K"], d["R"], d["t"], d["width"], d["height"],
                    d.get("dist", np.zeros(5)))
+
+
+def make_camera(cam_id: str, eye, target, width: int, height: int, fov_y_deg: float,
+                roll: float = 0.0, principal_offset=(0.0, 0.0), focal_scale: float = 1.0
+                ) -> Camera:
+    """A camera at ``eye`` aimed at ``target`` (world +Y up in the image), rolled by ``roll``
+    radians about its optical axis, with the principal point moved by ``principal_offset``
+    pixels and the focal length scaled by ``focal_scale`` (:meth:`Camera.look_at` with
+    per-device differences, as the synthetic rigs and the preview orbits build them)."""
+    cam = Camera.look_at(cam_id, eye, target, (0.0, 1.0, 0.0), fov_y_deg, width, height)
+    K = cam.K.copy()
+    K[0, 0] *= focal_scale
+    K[1, 1] *= focal_scale
+    K[:2, 2] += np.asarray(principal_offset, float)
+    c, s = np.cos(roll), np.sin(roll)
+    R = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]]) @ cam.R
+    return Camera(id=cam_id, K=K, R=R, t=-R @ np.asarray(eye, float), width=int(width),
+                  height=int(height))

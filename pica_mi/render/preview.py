@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from pica_mi.synth.rig import make_camera
+from pica_mi.capture.camera import make_camera
 
 
 def orbit_cameras(n: int, like, radius: float, center=(0.0, 0.0, 0.0),

@@ -6,23 +6,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from pica_mi.capture.camera import Camera
+from pica_mi.capture.camera import Camera, make_camera
 
-
-def make_camera(cam_id: str, eye, target, width: int, height: int, fov_y_deg: float,
-                roll: float = 0.0, principal_offset=(0.0, 0.0), focal_scale: float = 1.0):
-    """A camera at ``eye`` aimed at ``target`` (world +Y up in the image), rolled by ``roll``
-    radians about its optical axis, with the principal point moved by ``principal_offset``
-    pixels and the focal length scaled by ``focal_scale``."""
-    cam = Camera.look_at(cam_id, eye, target, (0.0, 1.0, 0.0), fov_y_deg, width, height)
-    K = cam.K.copy()
-    K[0, 0] *= focal_scale
-    K[1, 1] *= focal_scale
-    K[:2, 2] += np.asarray(principal_offset, float)
-    c, s = np.cos(roll), np.sin(roll)
-    R = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]]) @ cam.R
-    return Camera(id=cam_id, K=K, R=R, t=-R @ np.asarray(eye, float), width=int(width),
-                  height=int(height))
+__all__ = ["make_camera", "fibonacci_cap", "dome_rig"]  # make_camera: re-exported from capture
 
 
 def fibonacci_cap(n: int, cap_deg: float) -> np.ndarray:
