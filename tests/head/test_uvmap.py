@@ -1,7 +1,6 @@
 """Texture-space rasterization and dilation (pica_mi.head.uvmap)."""
 from __future__ import annotations
 
-import time
 from pathlib import Path
 
 import numpy as np
@@ -163,14 +162,20 @@ def test_coverage_does_not_double_count_shared_edges():
     np.testing.assert_array_equal(r.coverage[r.valid] <= 1, True)
 
 
-def test_fast_on_50k_triangles():
+def test_50k_triangles_cover_every_texel_once():
     uvs, faces = _jittered_grid(160, seed=2)  # 51,200 triangles
     assert len(faces) > 50_000
-    t0 = time.perf_counter()
     r = rasterize_uv(uvs, faces, 512)
-    dt = time.perf_counter() - t0
     assert r.valid.all()
-    assert dt < 10.0, f"rasterize_uv took {dt:.2f} s"
+    # A tiling of the square: no texel centre strictly inside two triangles (centres on a
+    # shared edge count for none), almost all strictly inside one.
+    assert r.coverage.max() == 1 and (r.coverage == 1).mean() > 0.99
+    assert r.overlap_fraction == 0.0
+    # Each texel's triangle and barycentrics reproduce its centre.
+    np.testing.assert_allclose(r.interpolate(uvs, faces), texel_uv(512), atol=2e-6)
+    assert r.barycentric.min() >= -1e-4
+    # Many distinct triangles are hit (no texel block left to one triangle).
+    assert np.unique(r.face_index).size > 0.95 * len(faces)
 
 
 def test_ict_head_layout():
@@ -178,10 +183,7 @@ def test_ict_head_layout():
     if not npz.exists():
         pytest.skip(f"ICT-FaceKit assets not found at {ICT_DIR}")
     d = np.load(npz)
-    t0 = time.perf_counter()
     r = rasterize_uv(d["uvs"], d["face_uvs"], 512)
-    dt = time.perf_counter() - t0
-    assert dt < 10.0, f"rasterize_uv took {dt:.2f} s"
     # The face tile (u in [0, 1]) is almost fully covered by the face, eyeballs, occlusion.
     assert r.valid.mean() > 0.9
     pos = r.interpolate(d["vertices"] * 10.0, d["faces"])

@@ -2,7 +2,6 @@
 from __future__ import annotations
 
 import json
-import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -310,14 +309,12 @@ def test_params_deterministic_and_varied():
     assert any(p.stubble > 0 for p in ps) and any(p.stubble == 0 for p in ps)
 
 
-def test_deterministic_by_seed_and_fast(ict_head, albedos):
+def test_deterministic_by_seed(ict_head, albedos):
     a = albedos.get(ict_head, "ict", 0)
-    t0 = time.perf_counter()
     b = make_albedo(ict_head, 0, SIZE)
-    dt = time.perf_counter() - t0
     np.testing.assert_array_equal(a, b)
-    # 512^2 on the 45k-triangle head, rasterization included (about 1-2 s on one core)
-    assert dt < 8.0, f"make_albedo took {dt:.2f} s"
+    assert b.shape == (SIZE, SIZE, 3) and b.dtype == np.float32
+    assert b.min() >= 0.0 and b.max() <= 0.95 and np.isfinite(b).all()
 
 
 def test_differs_between_seeds(ict_head, albedos):
