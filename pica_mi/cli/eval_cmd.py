@@ -35,7 +35,7 @@ def run(args) -> int:
 
     import pica_mi
     from pica_mi.metrics import per_image_path, write_metrics_json
-    from pica_mi.metrics.report import check_existing_metrics
+    from pica_mi.metrics.results import check_existing_metrics
     from pica_mi.pica.run import evaluate, is_pica_run, open_run
     from pica_mi.pva.run import is_pva_run
     from pica_mi.train import SPLIT_NAMES
@@ -71,7 +71,7 @@ def run_pva(args) -> int:
 
     import pica_mi
     from pica_mi.metrics import per_image_path, write_metrics_json
-    from pica_mi.metrics.report import check_existing_metrics
+    from pica_mi.metrics.results import check_existing_metrics
     from pica_mi.pva.datamanager import PVA_SPLITS, PVASplits
     from pica_mi.pva.run import evaluate, open_run
 

@@ -40,7 +40,7 @@ weighted per channel by the 1x1 linear head, summed over channels, averaged over
 positions, and the five layers are summed. Dropout in the heads is off (evaluation mode).
 
 Every ``eval`` gets LPIPS per image through
-``pica_mi.metrics.report.MetricsAccumulator(lpips="alex")``.
+``pica_mi.metrics.accumulate.MetricsAccumulator(lpips="alex")``.
 """
 from __future__ import annotations
 

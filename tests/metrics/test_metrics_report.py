@@ -1,5 +1,5 @@
-"""pica_mi.metrics.report: accumulator, metrics JSON, markdown tables, heatmaps, image grids
-and turntables."""
+"""pica_mi.metrics: the accumulator (.accumulate), metrics JSON (.results), markdown tables
+(.report), heatmaps, image grids and turntables (.figures)."""
 from __future__ import annotations
 
 import json
