@@ -2,7 +2,8 @@
 
 * :func:`error_heatmap`: the per-pixel error of a prediction as a colour image.
 * :func:`image_grid`: a PNG of ground truth | prediction | error rows.
-* :func:`turntable`: frames (e.g. an orbit) as an animated GIF or MP4.
+* :func:`turntable`: frames (e.g. an orbit) as an animated GIF or MP4, through
+  :func:`pica_mi.render.outputs.write_animation`.
 
 Images are LINEAR RGB ``(H, W, 3)`` in [0, 1] throughout, as in :mod:`.image_metrics`;
 every file is written atomically.
@@ -18,7 +19,7 @@ import numpy as np
 
 from pica_mi.capture.images import srgb_to_linear
 from pica_mi.io import atomic_path
-from pica_mi.metrics.image_metrics import SSIM_WIN, _mse, _prepare, _ssim, psnr_from_mse, to_255
+from pica_mi.metrics.image_metrics import SSIM_WIN, _mse, _prepare, _ssim, psnr_from_mse
 
 __all__ = ["error_heatmap", "image_grid", "turntable"]
 
@@ -129,7 +130,7 @@ def image_grid(rows: Sequence[tuple], path: str | os.PathLike,
     return path
 
 
-def _frames_uint8(images: Sequence) -> list[np.ndarray]:
+def _check_frames(images: Sequence) -> list[np.ndarray]:
     frames = []
     shape = None
     for i, im in enumerate(images):
@@ -142,36 +143,27 @@ def _frames_uint8(images: Sequence) -> list[np.ndarray]:
             shape = a.shape
         elif a.shape != shape:
             raise ValueError(f"frame {i} has shape {a.shape}, frame 0 has shape {shape}")
-        frames.append(to_255(a).astype(np.uint8))
+        frames.append(a)
     if not frames:
         raise ValueError("turntable needs at least one frame")
     return frames
 
 
 def turntable(images: Sequence, path: str | os.PathLike, fps: float = 12) -> Path:
-    """Write LINEAR ``(H, W, 3)`` frames (all the same size) as an animated ``.gif``
-    (looping; Pillow may merge identical consecutive frames) or an ``.mp4`` (H.264 through
-    imageio's FFMPEG plugin; frames padded with black at the bottom / right to multiples of
-    16 pixels). Atomic write. Returns ``path``.
+    """Write LINEAR ``(H, W, 3)`` frames (all the same size, finite; numpy arrays or
+    tensors) as an animated ``.gif`` (looping; Pillow may merge identical consecutive
+    frames) or an ``.mp4`` (H.264; frames padded to multiples of 16 pixels by repeating the
+    last row / column), checking the frames first with clear errors.
+
+    The file is written by :func:`pica_mi.render.outputs.write_animation`, the writer of
+    ``pica-mi render``'s animations (8-bit sRGB frames, atomic write). Returns ``path``.
     """
-    import imageio.v3 as iio
+    from pica_mi.render.outputs import write_animation
 
     path = Path(path)
-    ext = path.suffix.lower()
-    if ext not in (".gif", ".mp4"):
+    if path.suffix not in (".gif", ".mp4"):
         raise ValueError(f"turntable writes .gif or .mp4, got {path.name!r}")
     fps = float(fps)
     if not math.isfinite(fps) or fps <= 0:
         raise ValueError(f"fps must be > 0, got {fps}")
-    frames = _frames_uint8(images)
-    with atomic_path(path) as tmp:
-        if ext == ".gif":
-            iio.imwrite(tmp, np.stack(frames), extension=".gif", duration=1000.0 / fps, loop=0)
-        else:
-            h, w = frames[0].shape[:2]
-            ph, pw = -h % 16, -w % 16
-            if ph or pw:
-                frames = [np.pad(f, ((0, ph), (0, pw), (0, 0))) for f in frames]
-            iio.imwrite(tmp, np.stack(frames), extension=".mp4", plugin="FFMPEG", fps=fps,
-                        codec="libx264")
-    return path
+    return write_animation(path, _check_frames(images), fps=fps)

@@ -273,4 +273,23 @@ def test_turntable_mp4_padded(tmp_path):
     assert data.shape[0] == 4
     assert data.shape[1:3] == (32, 32)
     assert abs(float(data[1, 10, 10].mean()) - 60) <= 6
-    assert float(data[1, 30, 30].mean()) <= 8                          # black padding
+    assert abs(float(data[1, 30, 30].mean()) - 60) <= 6            # padding repeats the edge
+
+
+def test_turntable_writes_as_render_does(tmp_path):
+    """turntable checks the frames and leaves the file to render's write_animation."""
+    import imageio.v3 as iio
+
+    from pica_mi.render.outputs import write_animation
+
+    frames = _frames(3)
+    frames[1][2:6, 3:9] = [0.0, 1.0, 0.0]
+    a = turntable(frames, tmp_path / "t.gif", fps=8)
+    b = write_animation(tmp_path / "w.gif", frames, fps=8)
+    assert a.read_bytes() == b.read_bytes()
+    assert iio.imread(a, index=None)[1, 4, 5, 1] > 200
+    bad = [frames[0], np.full_like(frames[0], np.nan)]
+    with pytest.raises(ValueError, match="frame 1 has non-finite"):
+        turntable(bad, tmp_path / "nan.gif")
+    with pytest.raises(ValueError, match="fps must be > 0"):
+        turntable(frames, tmp_path / "t.gif", fps=0)
