@@ -8,8 +8,9 @@ LPIPS network) is read back from ``RUN/evaluations/`` instead of being made agai
 run to a report costs only that run's evaluation.
 
 Differences between methods come with their uncertainty: every pair of runs is compared image
-by image on the same images (:func:`paired_comparison`), with bootstrap 95% intervals of the
-mean MSE difference and of the MSE ratio, and the share of images on which each run wins.
+by image on the same images (:func:`~pica_mi.metrics.report.paired_comparison`), with
+bootstrap 95% intervals of the mean MSE difference and of the MSE ratio, and the share of
+images on which each run wins (the statistics are :mod:`pica_mi.metrics.stats`').
 Those intervals are over images and leave out how much a method moves from one training seed
 to the next; runs of one setting with several ``--seed`` values are grouped, and two groups
 trained with the same seeds are compared seed by seed (:func:`seed_comparisons`), with a
@@ -26,6 +27,8 @@ from pathlib import Path
 import numpy as np
 
 from pica_mi.io import atomic_write_text
+from pica_mi.metrics.report import paired_comparison, paired_table, seed_table
+from pica_mi.metrics.stats import match_by_name, ratio_of_means, t_interval
 
 COLUMNS = ("mse", "psnr", "ssim", "lpips")
 
@@ -96,38 +99,6 @@ def cnerf_references(meta: dict) -> dict:
             for lab in meta}
 
 
-def _matched(a: list[dict], b: list[dict], key: str) -> np.ndarray:
-    """(n, 2) values of ``key`` of the images both A and B have, matched by ``name``."""
-    vb = {r["name"]: r.get(key) for r in b}
-    return np.array([(r[key], vb[r["name"]]) for r in a
-                     if r.get(key) is not None and vb.get(r["name"]) is not None],
-                    dtype=np.float64).reshape(-1, 2)
-
-
-def paired_comparison(a: list[dict], b: list[dict], key: str = "mse", n_boot: int = 2000,
-                      seed: int = 0) -> dict | None:
-    """Run A against run B on the images both evaluated (matched by ``name``).
-
-    ``a``, ``b``: per-image records (``name`` and ``key``). Returns ``n``, ``mean_diff``
-    (mean of A - B), ``diff_ci95``, ``ratio`` (mean A / mean B), ``ratio_ci95`` (bootstrap
-    over images, the same resamples for both) and ``a_better`` (share of images with A's
-    value below B's); None when fewer than 2 images are shared."""
-    x = _matched(a, b, key)
-    if len(x) < 2:
-        return None
-    d = x[:, 0] - x[:, 1]
-    rng = np.random.default_rng(seed)
-    idx = rng.integers(0, len(x), size=(n_boot, len(x)))
-    boot_d = d[idx].mean(1)
-    sa, sb = x[idx, 0].mean(1), x[idx, 1].mean(1)
-    boot_r = sa / np.maximum(sb, 1e-12)
-    return {"key": key, "n": int(len(x)), "mean_diff": float(d.mean()),
-            "diff_ci95": [float(v) for v in np.percentile(boot_d, [2.5, 97.5])],
-            "ratio": float(x[:, 0].mean() / max(x[:, 1].mean(), 1e-12)),
-            "ratio_ci95": [float(v) for v in np.percentile(boot_r, [2.5, 97.5])],
-            "a_better": float((d < 0).mean())}
-
-
 #: what a run's setting is, for grouping runs that differ only in their training seed
 SETTING_KEYS = ("method", "model", "corpus", "trained_on", "network", "frequencies", "hidden",
                 "samples_per_ray", "trained_samples_per_ray", "checkpoint_step")
@@ -145,15 +116,6 @@ def seed_groups(meta: dict) -> list[list[str]]:
         if all(meta[other]["seed"] != m["seed"] for other in group):
             group.append(label)
     return [g for g in groups.values() if len(g) >= 2]
-
-
-def _t_interval(values: list[float]) -> list[float]:
-    """The t 95% interval of the mean of ``values`` (at least 2)."""
-    from scipy.stats import t
-
-    v = np.asarray(values, dtype=np.float64)
-    half = float(t.ppf(0.975, len(v) - 1)) * v.std(ddof=1) / np.sqrt(len(v))
-    return [float(v.mean() - half), float(v.mean() + half)]
 
 
 def seed_comparisons(meta: dict, images: dict, key: str = "mse") -> list[dict]:
@@ -178,11 +140,11 @@ def seed_comparisons(meta: dict, images: dict, key: str = "mse") -> list[dict]:
             for n in sorted(views):
                 diffs, ratios = [], []
                 for la, lb in pairs:
-                    x = _matched(images[la][n], images[lb][n], key)
+                    x = match_by_name(images[la][n], images[lb][n], key, strict=False)
                     if len(x) == 0:
                         break
                     diffs.append(float((x[:, 0] - x[:, 1]).mean()))
-                    ratios.append(float(x[:, 0].mean() / max(x[:, 1].mean(), 1e-12)))
+                    ratios.append(ratio_of_means(x[:, 0], x[:, 1]))
                 if len(diffs) < len(pairs):
                     continue
                 out.append({
@@ -190,8 +152,8 @@ def seed_comparisons(meta: dict, images: dict, key: str = "mse") -> list[dict]:
                     "b_runs": [lb for _, lb in pairs], "views": n, "key": key,
                     "seeds": [meta[la]["seed"] for la, _ in pairs],
                     "per_seed_diff": diffs, "per_seed_ratio": ratios,
-                    "mean_diff": float(np.mean(diffs)), "diff_ci95": _t_interval(diffs),
-                    "ratio": float(np.mean(ratios)), "ratio_ci95": _t_interval(ratios),
+                    "mean_diff": float(np.mean(diffs)), "diff_ci95": t_interval(diffs),
+                    "ratio": float(np.mean(ratios)), "ratio_ci95": t_interval(ratios),
                     "a_better_seeds": int((np.array(diffs) < 0).sum())})
     return out
 
@@ -378,15 +340,8 @@ def _markdown(data: dict) -> str:
         lines += ["", "## Paired comparison (same images)", "",
                   "A against B on the images both rendered: the mean of A's MSE minus B's and "
                   "the ratio of their mean MSEs, each with a bootstrap 95% interval over the "
-                  "images, and the share of images on which A's MSE is lower.", "",
-                  "| A | B | views | MSE A - B | 95% interval | MSE A / B | 95% interval "
-                  "| A lower on |", "|---|---|---|---|---|---|---|---|"]
-        for p in paired:
-            lo, hi = p["diff_ci95"]
-            rlo, rhi = p["ratio_ci95"]
-            lines.append(f"| `{p['a']}` | `{p['b']}` | {p['views']} | {p['mean_diff']:+.2f} | "
-                         f"[{lo:+.2f}, {hi:+.2f}] | {p['ratio']:.3f} | [{rlo:.3f}, {rhi:.3f}] | "
-                         f"{100 * p['a_better']:.0f}% of {p['n']} |")
+                  "images, and the share of images on which A's MSE is lower.", ""]
+        lines += paired_table(paired, "MSE").rstrip("\n").split("\n")
     seeds = [c for c in data.get("seeds", []) if c["key"] == "mse"]
     if seeds:
         lines += ["", "## Across training seeds", "",
@@ -394,18 +349,8 @@ def _markdown(data: dict) -> str:
                   "same seed: each seed's mean MSE difference on the same images, their mean "
                   "with a t 95% interval over the seeds (the seed-to-seed spread as the "
                   "noise), the mean of the per-seed MSE ratios likewise, and the seeds on "
-                  "which A is lower.", "",
-                  "| A | B | views | seeds | A - B per seed | mean A - B | 95% interval | "
-                  "A / B | 95% interval | A lower |", "|---|---|---|---|---|---|---|---|---|---|"]
-        for c in seeds:
-            lo, hi = c["diff_ci95"]
-            rlo, rhi = c["ratio_ci95"]
-            per = ", ".join(f"{v:+.2f}" for v in c["per_seed_diff"])
-            lines.append(f"| {', '.join(f'`{x}`' for x in c['a_runs'])} | "
-                         f"{', '.join(f'`{x}`' for x in c['b_runs'])} | {c['views']} | "
-                         f"{', '.join(str(v) for v in c['seeds'])} | {per} | "
-                         f"{c['mean_diff']:+.2f} | [{lo:+.2f}, {hi:+.2f}] | {c['ratio']:.3f} | "
-                         f"[{rlo:.3f}, {rhi:.3f}] | {c['a_better_seeds']} of {len(c['seeds'])} |")
+                  "which A is lower.", ""]
+        lines += seed_table(seeds).rstrip("\n").split("\n")
     return "\n".join(lines) + "\n"
 
 
