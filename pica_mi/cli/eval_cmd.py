@@ -42,7 +42,7 @@ def run(args) -> int:
     import pica_mi
     from pica_mi import methods
     from pica_mi.metrics import per_image_path, write_metrics_json
-    from pica_mi.metrics.report import check_existing_metrics
+    from pica_mi.metrics.results import check_existing_metrics
 
     methods.check_positive("max-images", args.max_images)
     spec = methods.spec_of_run(args.run_dir)
