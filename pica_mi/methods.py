@@ -72,6 +72,12 @@ class MethodSpec:
     summary: Callable | None = None
     grid_title: Callable | None = None
     example: Callable | None = None
+    title: str = ""
+
+    @property
+    def display_name(self) -> str:
+        """The method's name in messages (``PiCA``)."""
+        return self.title or self.name
 
     def is_run(self, path) -> bool:
         return (Path(path) / self.run_file).is_file()

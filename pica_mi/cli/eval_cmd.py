@@ -45,6 +45,9 @@ def run(args) -> int:
     from pica_mi.metrics.results import check_existing_metrics
 
     methods.check_positive("max-images", args.max_images)
+    known = sorted({s for spec in methods.methods().values() for s in spec.splits})
+    if args.split not in known:
+        raise ValueError(f"unknown split '{args.split}'; choose one of {', '.join(known)}")
     spec = methods.spec_of_run(args.run_dir)
     data_option = {"capture": "capture", "corpus": "corpus"}.get(spec.data_option)
     for option, flag in METHOD_OPTIONS.items():

@@ -34,7 +34,7 @@ def _set_up(spec, args, out):
     try:
         if args.resume:
             if not spec.is_run(out):
-                raise FileNotFoundError(f"{out}: no {spec.name} run to resume (no "
+                raise FileNotFoundError(f"{out}: no {spec.display_name} run to resume (no "
                                         f"{spec.run_file})")
             method = spec.open_run(out, args.data, load_weights=False,
                                    progress=not args.quiet, args=args)

@@ -60,7 +60,8 @@ def run(args) -> int:
         if spec.render is None:
             raise ValueError(f"method {spec.name!r} has no render")
         if not spec.is_run(args.run_dir):
-            raise FileNotFoundError(f"{args.run_dir}: not a {spec.name} run (no {spec.run_file})")
+            raise FileNotFoundError(f"{args.run_dir}: not a {spec.display_name} run (no "
+                                    f"{spec.run_file})")
         return spec.render(args, args.run_dir)
     if args.path in methods.methods():
         raise ValueError(f"give the {args.path} run folder: pica-mi render {args.path} RUN ...")

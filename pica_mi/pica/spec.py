@@ -96,6 +96,7 @@ def example(folder) -> dict:
 
 
 SPEC = methods.register(MethodSpec(
+    title="PiCA",
     name="pica", help="Pixel Codec Avatars on a multi-view capture", run_file="pica.json",
     data_option="capture", data_help="capture folder",
     splits=("train", "heldout-cameras", "heldout-expressions"),

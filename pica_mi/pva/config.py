@@ -136,10 +136,10 @@ def run_config(name: str, model: str = "pva", aggregation: str | None = None,
     field = cfg.get("field") or PixelAlignedFieldConfig.small()
     if aggregation is not None:
         cfg["field"] = replace(field, aggregation=aggregation)
-    features = dict(cfg.get("features") or PVARunConfig.__dataclass_fields__["features"]
-                    .default_factory())
+    features = dict(cfg.get("features") or PVARunConfig().features)
     if feature_net is not None:
         features["kind"] = feature_net
     if image_skip is not None:
         features["image_skip"] = bool(image_skip)
-    return PVARunConfig(**cfg, features=features)
+    cfg["features"] = features
+    return PVARunConfig(**cfg)

@@ -233,6 +233,7 @@ def example(folder) -> dict:
 
 
 SPEC = methods.register(MethodSpec(
+    title="PVA",
     name="pva", help="Pixel-aligned Volumetric Avatars on a multi-identity corpus (or the "
                      "cNeRF baseline)", run_file="pva.json",
     data_option="corpus", data_help="corpus folder with corpus.json",
