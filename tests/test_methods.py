@@ -233,14 +233,14 @@ def _chain(spec, tmp_path, variant_name):
     return result
 
 
-def test_toy_method_runs_through_fit_eval_render_report(toy_registered, tmp_path,
-                                                        variant_name):
-    result = _chain(TOY, tmp_path, variant_name)
+def test_toy_method_runs_through_fit_eval_render_report(toy_registered, tmp_path, variant):
+    result = _chain(TOY, tmp_path, variant)
     assert result["psnr"] > 20     # 30 Adam steps at lr 0.2 learn the 8 x 8 image
 
 
 @pytest.mark.slow
 @pytest.mark.parametrize("name", sorted(methods.methods()))
-def test_every_registered_method_runs_through_fit_eval_render_report(name, tmp_path,
-                                                                     variant_name):
-    _chain(methods.get(name), tmp_path, variant_name)
+def test_every_registered_method_runs_through_fit_eval_render_report(name, tmp_path, variant):
+    """(``variant`` clears Dr.Jit's state afterwards: one method's scenes must not linger into
+    the next one's renders.)"""
+    _chain(methods.get(name), tmp_path, variant)
