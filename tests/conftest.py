@@ -1,5 +1,6 @@
 """Shared fixtures: the Mitsuba variant (``llvm_ad_rgb`` unless ``PICA_MI_VARIANT`` says
-otherwise), Dr.Jit state cleared after every test, and paths to the shared assets.
+otherwise), Dr.Jit state cleared after every test that asks for ``variant`` and after every
+test module, and paths to the shared assets.
 
 ``PICA_MI_VARIANT=cuda_ad_rgb`` runs the suite on the GPU; without a CUDA GPU every test that
 needs the variant is skipped with that reason (the rest still runs)."""
@@ -45,6 +46,22 @@ def variant(variant_name):
     dr.sync_thread()
     dr.flush_malloc_cache()
     dr.detail.clear_registry() if hasattr(dr.detail, "clear_registry") else None
+
+
+@pytest.fixture(autouse=True, scope="module")
+def _drjit_state_cleared_between_modules():
+    """After each test module (a group of tests), what its Mitsuba objects left behind is
+    collected, so no scene of one group takes part in the next group's renders."""
+    yield
+    import sys
+
+    if "drjit" in sys.modules:
+        import drjit as dr
+
+        gc.collect()
+        gc.collect()
+        dr.sync_thread()
+        dr.flush_malloc_cache()
 
 
 @pytest.fixture(scope="session")

@@ -45,24 +45,24 @@ def run(args) -> int:
     from pica_mi.metrics.results import check_existing_metrics
 
     methods.check_positive("max-images", args.max_images)
-    known = sorted({s for spec in methods.methods().values() for s in spec.splits})
-    if args.split not in known:
+    spec = methods.find_run_spec(args.run_dir)
+    known = spec.splits if spec is not None else tuple(dict.fromkeys(
+        s for other in methods.methods().values() for s in other.splits))
+    if args.split not in known:       # named before a missing run: the likelier typo
         raise ValueError(f"unknown split '{args.split}'; choose one of {', '.join(known)}")
-    spec = methods.spec_of_run(args.run_dir)
-    data_option = {"capture": "capture", "corpus": "corpus"}.get(spec.data_option)
+    if spec is None:
+        spec = methods.spec_of_run(args.run_dir)      # raises: not a fitted run
     for option, flag in METHOD_OPTIONS.items():
         if getattr(args, option) is not None and option not in spec.eval_options and \
-                option != data_option:
-            raise ValueError(f"{flag} is not an option of {spec.name} runs")
-    if args.split not in spec.splits:
-        raise ValueError(f"unknown split '{args.split}'; choose one of {', '.join(spec.splits)}")
+                option != spec.data_option:
+            raise ValueError(f"{flag} is not an option of {spec.display_name} runs")
     if spec.check_eval is not None:
         spec.check_eval(args, args.run_dir)
     out = Path(args.out)
     for path in (out, per_image_path(out)):  # refused before any work: no new grid is left
         check_existing_metrics(path)
     pica_mi.set_variant(args.variant)
-    method = spec.open_run(args.run_dir, getattr(args, data_option) if data_option else None,
+    method = spec.open_run(args.run_dir, getattr(args, spec.data_option, None),
                            load_weights=True, progress=not args.quiet, args=args)
     grid = out.with_name(f"{out.stem}_{args.split}_grid.png")
     summary, per_image = methods.evaluate(spec, method, args.split, args, args.max_images,

@@ -15,9 +15,10 @@ from __future__ import annotations
 
 def add_parser(sub) -> None:
     p = sub.add_parser("render", help="render previews of a capture", description=__doc__)
-    p.add_argument("path", help="PiCA run folder, capture folder, or 'pva' followed by a PVA run")
+    p.add_argument("path", help="a run folder of any registered method, a capture folder, or a "
+                                "method name followed by its run folder (render pva RUN)")
     p.add_argument("run_dir", nargs="?", default=None, metavar="RUN",
-                   help="(after 'pva') the PVA run folder")
+                   help="(after a method name) the run folder")
     p.add_argument("--out", required=True, help="output folder")
     p.add_argument("--segment", default=None, help="segment (default: the first)")
     p.add_argument("--frame", default=None, help="frame id (default: the segment's first)")

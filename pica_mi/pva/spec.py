@@ -241,7 +241,7 @@ SPEC = methods.register(MethodSpec(
     add_arguments=add_arguments, new_config=new_config, create_run=create_run,
     open_run=open_run, trainer_options=trainer_options, eval_items=eval_items,
     predict=predict, render=render, report=report, add_report_arguments=add_report_arguments,
-    eval_options=("views", "samples", "corpus"), check_eval=check_eval,
+    eval_options=("views", "samples"), check_eval=check_eval,
     finish_summary=finish_summary, summary=summary,
     grid_title=lambda method, split, args: f"{method.cfg.model.upper()}, {split}, "
                                            f"{_views(args)} views",
