@@ -108,7 +108,7 @@ class PixelDecoderBSDF(mi.BSDF):
         return self.decode(si)
 
     def sample(self, ctx, si, sample1, sample2, active=True):
-        return mi.BSDFSample3f(), mi.Color3f(0.0)
+        return dr.zeros(mi.BSDFSample3f), mi.Color3f(0.0)   # initialised: traced for every scene
 
     def eval(self, ctx, si, wo, active=True):
         return mi.Color3f(0.0)

@@ -208,3 +208,22 @@ def test_vertex_gradient_through_the_shaded_interior_matches_finite_differences(
         fd = (vals[0] - vals[1]) / (2 * eps)
         assert fd == pytest.approx(float(grad[i, k]), rel=5e-2,
                                    abs=2e-2 * float(np.abs(grad).max())), (i, k)
+
+
+def test_a_live_pixel_decoder_does_not_break_other_scenes(variant):
+    """Dr.Jit traces a BSDF call for every live BSDF of the process; a pixel-decoder shader
+    kept alive (a fitted PiCA method in a notebook) must not break a path-traced scene that
+    does not use it (the synthetic capture stage, say)."""
+    import mitsuba as mi
+    import numpy as np
+
+    decoder = mi.load_dict({"type": "pica_pixel_decoder"})
+    scene = mi.load_dict({
+        "type": "scene", "integrator": {"type": "path", "max_depth": 3},
+        "sensor": {"type": "perspective", "fov": 40,
+                   "to_world": mi.ScalarTransform4f().look_at([0, 0, 4], [0, 0, 0], [0, 1, 0]),
+                   "film": {"type": "hdrfilm", "width": 8, "height": 8}},
+        "ball": {"type": "sphere", "bsdf": {"type": "diffuse"}},
+        "light": {"type": "constant"}})
+    img = np.array(mi.render(scene, spp=4))
+    assert decoder is not None and np.isfinite(img).all() and img.max() > 0
