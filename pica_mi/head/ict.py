@@ -53,7 +53,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .model import NPZ_READ_ERRORS, HeadModel, _first_line, open_npz
+from .model import NPZ_READ_ERRORS, HeadModel, first_line, open_npz
 from .obj import read_obj, read_obj_vertices
 
 __all__ = ["load_ict_npz", "import_ict_folder", "pack_udim_uvs", "ICT_PARTS",
@@ -330,7 +330,7 @@ def load_ict_npz(path_or_dir: str | Path, landmarks: str = "auto",
         try:
             arrays = {k: d[k] for k in _ICT_NPZ_KEYS if k in d.files}
         except NPZ_READ_ERRORS as exc:
-            raise ValueError(f"{path}: cannot read the ICT-FaceKit npz ({_first_line(exc)})"
+            raise ValueError(f"{path}: cannot read the ICT-FaceKit npz ({first_line(exc)})"
                              ) from None
     nv = arrays["vertices"].shape[0]
     if "part_names" in arrays and "part_vertex_ranges" in arrays:

@@ -287,7 +287,7 @@ class HeadModel:
                 version = int(d[FORMAT_KEY])
                 head = cls._from_npz(d) if version <= FORMAT_VERSION else None
             except NPZ_READ_ERRORS as exc:
-                raise ValueError(f"{path}: cannot read the head npz ({_first_line(exc)})"
+                raise ValueError(f"{path}: cannot read the head npz ({first_line(exc)})"
                                  ) from None
         if head is None:
             raise ValueError(f"{path}: head format {version} is newer than {FORMAT_VERSION}")
@@ -331,7 +331,8 @@ def _index(names: list[str], name: str, kind: str, model: str) -> int:
                        f"{names}") from None
 
 
-def _first_line(exc: BaseException) -> str:
+def first_line(exc: BaseException) -> str:
+    """``"TypeName: first line of the message"`` of an exception, for one-line errors."""
     text = str(exc).strip().splitlines()
     return f"{type(exc).__name__}: {text[0]}" if text else type(exc).__name__
 
@@ -347,11 +348,11 @@ def open_npz(path: str | Path) -> np.lib.npyio.NpzFile:
     except FileNotFoundError:
         raise FileNotFoundError(f"{path}: file not found") from None
     except OSError as exc:
-        raise ValueError(f"{path}: cannot read ({_first_line(exc)})") from None
+        raise ValueError(f"{path}: cannot read ({first_line(exc)})") from None
     if magic not in (b"PK\x03\x04", b"PK\x05\x06"):
         raise ValueError(f"{path}: not an npz archive (no zip signature)")
     try:
         return np.load(path, allow_pickle=False)
     except (OSError, ValueError, EOFError, zipfile.BadZipFile) as exc:
-        raise ValueError(f"{path}: truncated or corrupt npz archive ({_first_line(exc)})"
+        raise ValueError(f"{path}: truncated or corrupt npz archive ({first_line(exc)})"
                          ) from None

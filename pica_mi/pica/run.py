@@ -25,10 +25,6 @@ from pica_mi.train.runs import load_newest_weights, read_run_file
 RUN_FILE = "pica.json"
 
 
-def is_pica_run(path) -> bool:
-    return (Path(path) / RUN_FILE).is_file()
-
-
 def create_run(capture_dir, run_dir, cfg: PiCAConfig, seed: int = 0,
                heldout_policy: str = "random") -> PiCAMethod:
     """Choose and record the splits and the configuration, and build the method (seeded).

@@ -26,10 +26,6 @@ from pica_mi.train.runs import load_newest_weights, read_run_file
 RUN_FILE = "pva.json"
 
 
-def is_pva_run(path) -> bool:
-    return (Path(path) / RUN_FILE).is_file()
-
-
 def create_run(corpus_dir, run_dir, cfg: PVARunConfig, seed: int = 0,
                progress: bool = True, splits: PVASplits | None = None) -> PVAMethod:
     """Choose (or take ``splits``, e.g. another run's, so that runs of different seeds or

@@ -152,11 +152,12 @@ def test_training_loss_gradient_matches_finite_differences(tiny_corpus, variant,
         assert fd == pytest.approx(float(g[idx]), rel=0.1, abs=1e-6), (param.shape, idx)
 
 
-def test_fit_eval_render_report_from_the_command_line(tiny_corpus, tiny_runs, tmp_path,
-                                                      variant_name):
-    from pica_mi.capture.images import write_image
+@pytest.fixture(scope="module")
+def cli_run(tiny_corpus, tmp_path_factory, variant_name):
+    """A 3-step ``fit pva`` from the command line, with most of its options set."""
     from pica_mi.cli.main import main
 
+    tmp_path = tmp_path_factory.mktemp("pva_cli")
     run = tmp_path / "cli_run"
     assert main(["fit", "pva", "--corpus", str(tiny_corpus), "--out", str(run), "--iters", "3",
                  "--samples", "8", "--ray-grid", "4", "--batch", "2", "--views", "1", "2",
@@ -164,6 +165,11 @@ def test_fit_eval_render_report_from_the_command_line(tiny_corpus, tiny_runs, tm
                  "--heldout-identities", "1", "--checkpoint-every", "2", "--image-skip", "off",
                  "--hidden", "8", "--cf-residual", "off", "--frequencies", "3",
                  "--quiet"]) == 0
+    return run
+
+
+def test_fit_from_the_command_line_records_its_options(cli_run):
+    run = cli_run
     lines = (run / "metrics.jsonl").read_text().splitlines()
     assert json.loads(lines[-1])["step"] == 3
     assert sorted(p.name for p in (run / "checkpoints").glob("*.pt"))[-1] == "step_00000003.pt"
@@ -174,8 +180,14 @@ def test_fit_eval_render_report_from_the_command_line(tiny_corpus, tiny_runs, tm
     assert info["config"]["field"]["cf_residual"] is False
     assert info["config"]["field"]["n_frequencies"] == 3 == info["config"]["cnerf"]["n_frequencies"]
     from pica_mi.pva.config import run_config
+
     assert run_config("small").features["image_skip"] is True
 
+
+def test_another_seed_takes_the_test_set_of_a_run(cli_run, tiny_corpus, tmp_path):
+    from pica_mi.cli.main import main
+
+    run = cli_run
     # another seed on the same test set: the splits come from the first run
     seeded = tmp_path / "cli_run_seed1"
     assert main(["fit", "pva", "--corpus", str(tiny_corpus), "--out", str(seeded),
@@ -187,6 +199,14 @@ def test_fit_eval_render_report_from_the_command_line(tiny_corpus, tiny_runs, tm
     info1 = json.loads((seeded / "pva.json").read_text())
     assert info1["seed"] == 1 and info1["config"]["conditioning_pool"] == 3
     assert info1["config"]["n_heldout_cameras"] == 2
+
+
+def test_train_on_rest_grows_the_training_people_keeping_the_test_set(cli_run, tiny_corpus,
+                                                                      tmp_path):
+    from pica_mi.cli.main import main
+    from pica_mi.pva.config import run_config
+
+    run = cli_run
     # the same test set, more people: splits that train on one person, grown to the rest
     first = json.loads((run / "splits.json").read_text())
     few = {**first, "train_identities": first["train_identities"][:1]}
@@ -203,12 +223,21 @@ def test_fit_eval_render_report_from_the_command_line(tiny_corpus, tiny_runs, tm
     assert rest["heldout_cameras"] == first["heldout_cameras"]
     assert "image_skip" not in run_config("paper").features
 
+
+def test_eval_from_the_command_line(tiny_runs, tmp_path):
+    from pica_mi.cli.main import main
+
     out = tmp_path / "metrics.json"
     assert main(["eval", str(tiny_runs["pva"]), "--split", "unseen-identities", "--views", "2",
                  "--out", str(out), "--lpips", "none", "--quiet"]) == 0
     m = json.loads(out.read_text())["unseen-identities"]
     assert {"mse", "psnr", "ssim", "n_images"} <= set(m) and m["views"] == 2 and m["n_images"] > 0
     assert (tmp_path / "metrics_unseen-identities_grid.png").exists()
+
+
+def test_render_pva_of_a_new_person_from_posed_photos(tiny_runs, tmp_path, variant_name):
+    from pica_mi.capture.images import write_image
+    from pica_mi.cli.main import main
 
     # a new person from two posed photos
     from pica_mi.pva.run import open_run
@@ -231,6 +260,10 @@ def test_fit_eval_render_report_from_the_command_line(tiny_corpus, tiny_runs, tm
     depth = read_image(rdir / "orbit000_depth_mm.exr")[..., 0]
     alpha = read_image(rdir / "orbit000_alpha.exr")[..., 0]
     assert np.isfinite(depth).all() and (depth[alpha > 0.5] > 100).all()  # mm from the camera
+
+
+def test_report_pva_from_the_command_line(tiny_runs, tmp_path):
+    from pica_mi.cli.main import main
 
     rep = tmp_path / "report"
     assert main(["report", "pva", f"pva={tiny_runs['pva']}", f"cnerf={tiny_runs['cnerf']}",
