@@ -7,6 +7,8 @@ written through (checkpoints, run files, metrics, reports, images, head models).
 * :func:`atomic_write_bytes` / :func:`atomic_write_text` write whole files that way.
 * :func:`locked_folder` holds an exclusive advisory lock on a folder while a JSON file in it
   is read, merged and replaced, so concurrent writers of one file lose nothing.
+* :func:`check_output_folder` / :func:`check_output_file` say, before any work, why an
+  output location cannot be written (a file where a folder should be, a read-only folder).
 """
 from __future__ import annotations
 
@@ -16,7 +18,8 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import Iterator
 
-__all__ = ["atomic_path", "atomic_write_bytes", "atomic_write_text", "locked_folder"]
+__all__ = ["atomic_path", "atomic_write_bytes", "atomic_write_text", "locked_folder",
+           "check_output_folder", "check_output_file"]
 
 
 @contextmanager
@@ -73,3 +76,35 @@ def locked_folder(path: str | os.PathLike) -> Iterator[None]:
         yield
     finally:
         os.close(fd)          # closing releases the lock
+
+
+def _nearest_existing(path: Path) -> Path:
+    for candidate in (path, *path.parents):
+        if candidate.exists():
+            return candidate
+    return Path(".")
+
+
+def check_output_folder(path: str | os.PathLike, option: str = "--out") -> Path:
+    """ValueError naming the problem when ``path`` cannot become an output folder: it is a
+    file, a file stands where one of its parents should be, or the nearest existing folder
+    is not writable. Checked before any work, so nothing is computed for nothing."""
+    path = Path(path)
+    if path.exists() and not path.is_dir():
+        raise ValueError(f"{path}: {option} names a file, not a folder")
+    base = _nearest_existing(path)
+    if not base.is_dir():
+        raise ValueError(f"{base}: is a file, so {option} {path} cannot be made")
+    if not os.access(base, os.W_OK | os.X_OK):
+        raise ValueError(f"{base}: not writable ({option} {path})")
+    return path
+
+
+def check_output_file(path: str | os.PathLike, option: str = "--out") -> Path:
+    """As :func:`check_output_folder`, for a file to be written: ``path`` must not be a
+    folder, and its folder must be one that can be made and written."""
+    path = Path(path)
+    if path.is_dir():
+        raise ValueError(f"{path}: {option} names a folder, not a file")
+    check_output_folder(path.parent, option)
+    return path

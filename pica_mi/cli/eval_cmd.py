@@ -41,6 +41,7 @@ def run(args) -> int:
 
     import pica_mi
     from pica_mi import methods
+    from pica_mi.io import check_output_file
     from pica_mi.metrics import per_image_path, write_metrics_json
     from pica_mi.metrics.results import check_existing_metrics
 
@@ -58,7 +59,7 @@ def run(args) -> int:
             raise ValueError(f"{flag} is not an option of {spec.display_name} runs")
     if spec.check_eval is not None:
         spec.check_eval(args, args.run_dir)
-    out = Path(args.out)
+    out = check_output_file(args.out)
     for path in (out, per_image_path(out)):  # refused before any work: no new grid is left
         check_existing_metrics(path)
     pica_mi.set_variant(args.variant)

@@ -24,6 +24,7 @@ def _set_up(spec, args, out):
     before the run folder is touched; under torchrun rank 0 writes the folder first and the
     other processes then open it."""
     from pica_mi import methods
+    from pica_mi.io import check_output_folder
     from pica_mi.train import distributed as dist
 
     if not dist.is_main():
@@ -42,8 +43,7 @@ def _set_up(spec, args, out):
         else:
             if not args.data:
                 raise ValueError(f"--{spec.data_option} is required for a new fit")
-            if out.exists() and not out.is_dir():
-                raise ValueError(f"{out}: --out names a file, not a run folder")
+            check_output_folder(out)
             if out.exists() and any(out.iterdir()):
                 raise ValueError(f"{out}: run folder is not empty (use --resume or another "
                                  "--out)")

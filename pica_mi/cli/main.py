@@ -43,13 +43,25 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     try:
         return int(args.run(args) or 0)
-    except (CaptureError, LLVMVersionError, ValueError, FileNotFoundError, KeyError) as exc:
-        msg = str(exc) if not isinstance(exc, KeyError) else str(exc.args[0])
-        print(f"pica-mi: error: {msg}", file=sys.stderr)
+    except (CaptureError, LLVMVersionError, ValueError, KeyError, OSError) as exc:
+        print(f"pica-mi: error: {error_line(exc)}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print("pica-mi: interrupted", file=sys.stderr)
         return 130
+
+
+def error_line(exc: BaseException) -> str:
+    """The one line of a bad-input error: the file and the problem. An operating-system error
+    (a full disk, a read-only folder, a file where a folder should be) names its file and the
+    system's reason, not the errno."""
+    if isinstance(exc, KeyError):
+        return str(exc.args[0]) if exc.args else "missing key"
+    if isinstance(exc, OSError) and exc.filename is not None and exc.strerror:
+        where = exc.filename if exc.filename2 is None else f"{exc.filename} -> {exc.filename2}"
+        return f"{where}: {exc.strerror}"
+    text = str(exc).strip()
+    return text.splitlines()[0] if text else type(exc).__name__
 
 
 if __name__ == "__main__":  # pragma: no cover

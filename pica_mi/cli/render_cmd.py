@@ -24,7 +24,7 @@ def add_parser(sub) -> None:
     p.add_argument("--frame", default=None, help="frame id (default: the segment's first)")
     p.add_argument("--camera", action="append", default=None,
                    help="capture camera id (repeatable; default: all unless --orbit)")
-    p.add_argument("--orbit", type=int, default=0, metavar="N",
+    p.add_argument("--orbit", type=int, default=None, metavar="N",
                    help="render N views swinging around the face")
     p.add_argument("--size", type=int, default=None, help="orbit image size (default: rig's)")
     p.add_argument("--formats", default="png,gif",
@@ -52,9 +52,31 @@ def add_parser(sub) -> None:
     p.set_defaults(run=run)
 
 
+def check_arguments(args) -> None:
+    """Every ``render`` option checked before anything is loaded or written."""
+    import math
+
+    from pica_mi.io import check_output_folder
+    from pica_mi.render.outputs import parse_formats
+
+    parse_formats(args.formats)
+    for name in ("orbit", "size", "views"):
+        value = getattr(args, name)
+        if value is not None and value < 1:
+            raise ValueError(f"--{name} must be >= 1, got {value}")
+    if args.size is not None and args.size > 8192:
+        raise ValueError(f"--size must be at most 8192, got {args.size}")
+    if args.steps < 2:
+        raise ValueError(f"--steps must be >= 2, got {args.steps}")
+    if not (math.isfinite(args.fps) and args.fps > 0):
+        raise ValueError(f"--fps must be > 0, got {args.fps}")
+    check_output_folder(args.out)
+
+
 def run(args) -> int:
     from pica_mi import methods
 
+    check_arguments(args)
     spec = None
     if args.run_dir is not None:       # the explicit form: render METHOD RUN
         spec = methods.get(args.path)

@@ -47,9 +47,18 @@ def run(args) -> int:
     from pica_mi.synth.capture_stage import synthesize
     from pica_mi.synth.presets import preset
 
-    out = Path(args.out)
-    if args.jobs < 1:
-        raise ValueError(f"--jobs must be >= 1, got {args.jobs}")
+    from pica_mi.io import check_output_folder
+
+    out = check_output_folder(args.out)
+    for flag, value, least in (("--jobs", args.jobs, 1), ("--cameras", args.n_cameras, 1),
+                               ("--size", args.size, 8), ("--spp", args.spp, 1),
+                               ("--identities", args.n_identities, 1),
+                               ("--frames", args.frames_per_segment, 1),
+                               ("--seed", args.seed, 0)):
+        if value is not None and value < least:
+            raise ValueError(f"{flag} must be >= {least}, got {value}")
+    if args.size is not None and args.size > 8192:
+        raise ValueError(f"--size must be at most 8192, got {args.size}")
     if out.exists() and any(out.iterdir()) and not (args.overwrite or args.resume):
         raise ValueError(f"{out}: output folder is not empty (use --resume to continue it, "
                          "--overwrite to render over it)")

@@ -20,7 +20,8 @@ from pica_mi.io import atomic_write_text
 from pica_mi.pica.config import PiCAConfig
 from pica_mi.pica.method import PiCAMethod
 from pica_mi.train import Splits, make_splits
-from pica_mi.train.runs import load_newest_weights, read_run_file
+from pica_mi.train.runs import (check_same_data, data_signature, load_newest_weights,
+                                read_run_file)
 
 RUN_FILE = "pica.json"
 
@@ -49,7 +50,7 @@ def create_run(capture_dir, run_dir, cfg: PiCAConfig, seed: int = 0,
     splits.save(run_dir / "splits.json")
     atomic_write_text(run_dir / RUN_FILE, json.dumps({
         "method": "pica", "capture": str(Path(capture_dir).resolve()), "seed": seed,
-        "config": cfg.to_json()}, indent=1))
+        "data": data_signature(capture), "config": cfg.to_json()}, indent=1))
     return method
 
 
@@ -73,12 +74,13 @@ def open_run(run_dir, capture_dir=None, load_weights: bool = True) -> PiCAMethod
     """Rebuild the method of a run (optionally on a moved capture) with its newest good
     checkpoint loaded."""
     run_dir = Path(run_dir)
-    if not is_pica_run(run_dir):
+    if not (run_dir / RUN_FILE).is_file():
         raise FileNotFoundError(f"{run_dir}: not a PiCA run (no {RUN_FILE})")
     info, cfg = read_run_info(run_dir)
     if not capture_dir and not isinstance(info.get("capture"), str):
         raise ValueError(f"{run_dir / RUN_FILE}: no 'capture' path (give --capture)")
     capture = Capture.open(capture_dir or info["capture"])
+    check_same_data(info.get("data"), data_signature(capture), capture.root, run_dir / RUN_FILE)
     splits = Splits.load(run_dir / "splits.json")
     _check_splits(splits, capture, run_dir / "splits.json")
     torch.manual_seed(info.get("seed", 0))

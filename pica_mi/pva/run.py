@@ -21,7 +21,8 @@ from pica_mi.pva.config import PVARunConfig
 from pica_mi.pva.datamanager import (PVA_SPLITS, PVASplits, corpus_path, make_pva_splits,
                                      read_corpus)
 from pica_mi.pva.method import PVAMethod
-from pica_mi.train.runs import load_newest_weights, read_run_file
+from pica_mi.train.runs import (check_same_data, data_signature, load_newest_weights,
+                                read_run_file)
 
 RUN_FILE = "pva.json"
 
@@ -56,7 +57,7 @@ def create_run(corpus_dir, run_dir, cfg: PVARunConfig, seed: int = 0,
     splits.save(run_dir / "splits.json")
     atomic_write_text(run_dir / RUN_FILE, json.dumps({
         "method": "pva", "corpus": corpus_path(root), "seed": seed,
-        "config": cfg.to_json()}, indent=1))
+        "data": data_signature(first, names), "config": cfg.to_json()}, indent=1))
     return method
 
 
@@ -79,6 +80,12 @@ def open_run(run_dir, corpus_dir=None, load_weights: bool = True,
     corpus = corpus_dir or info.get("corpus")
     if not isinstance(corpus, str):
         raise ValueError(f"{run_dir / RUN_FILE}: no 'corpus' path (give --corpus)")
+    if corpus_dir:
+        from pica_mi.capture import Capture
+
+        root, names = read_corpus(corpus)
+        check_same_data(info.get("data"), data_signature(Capture.open(root / names[0]), names),
+                        root, run_dir / RUN_FILE)
     splits = PVASplits.load(run_dir / "splits.json")
     torch.manual_seed(info.get("seed", 0))
     method = PVAMethod(corpus, splits, cfg, progress=progress,

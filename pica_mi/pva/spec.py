@@ -186,6 +186,7 @@ def add_report_arguments(parser) -> None:
 
 def report(args) -> int:
     import pica_mi
+    from pica_mi.io import check_output_folder
     from pica_mi.pva.report import pva_report
 
     runs, samples = {}, {}
@@ -206,6 +207,8 @@ def report(args) -> int:
         runs[label], samples[label] = path, n
     if min(args.views) < 1 or args.table_views < 1:
         raise ValueError("view counts must be >= 1")
+    methods.check_positive("max-images", args.max_images)
+    check_output_folder(args.out)
     pica_mi.set_variant(args.variant)
     data = pva_report(runs, args.out, tuple(args.views), args.table_views, args.max_images,
                       None if args.lpips == "none" else args.lpips, args.corpus,

@@ -256,17 +256,23 @@ class CheckpointDir:
             except CheckpointError as exc:
                 kept = self._quarantine(path)
                 then = "trying the previous one" if k + 1 < len(candidates) else "no older one"
-                log.warning("corrupt checkpoint %s (%s); kept as %s, %s", path, exc.problem,
-                            kept.name, then)
+                log.warning("corrupt checkpoint %s (%s); %s, %s", path, exc.problem,
+                            f"kept as {kept.name}" if kept else "left in place (the folder is "
+                            "read-only)", then)
         return None
 
-    def _quarantine(self, path: Path) -> Path:
+    def _quarantine(self, path: Path) -> Path | None:
+        """Rename a corrupt checkpoint to ``*.corrupt``; None when the folder does not allow
+        it (a read-only run folder: the file stays, and is skipped again next time)."""
         target = path.with_name(path.name + ".corrupt")
         n = 1
         while target.exists():
             target = path.with_name(f"{path.name}.corrupt.{n}")
             n += 1
-        os.replace(path, target)
+        try:
+            os.replace(path, target)
+        except OSError:
+            return None
         return target
 
     def _remove_stale_tmp(self) -> None:
@@ -277,5 +283,5 @@ class CheckpointDir:
                 log.info("removing %s (left by an interrupted checkpoint save)", p)
                 try:
                     p.unlink()
-                except FileNotFoundError:
+                except OSError:      # gone already, or a read-only run folder
                     pass

@@ -35,7 +35,49 @@ def load_newest_weights(method, run_dir) -> int:
     found = CheckpointDir(Path(run_dir) / "checkpoints").latest_good()
     if found is None:
         raise FileNotFoundError(f"{run_dir}: no usable checkpoint in checkpoints/")
-    _, state = found
-    method.model.load_state_dict(state["model"])
+    path, state = found
+    try:
+        method.model.load_state_dict(state["model"])
+    except (RuntimeError, KeyError, TypeError) as exc:
+        text = str(exc).strip().splitlines()
+        detail = "; ".join(line.strip() for line in text[:3] if line.strip())
+        raise ValueError(f"{path}: does not fit this run's model ({detail[:300]}); was the "
+                         f"run's configuration edited?") from None
     method.checkpoint_step = int(state["step"])
     return method.checkpoint_step
+
+
+def data_signature(capture, identities=None) -> dict:
+    """What a run remembers of the data it was fitted to, so that a different capture given
+    on ``--resume`` or to ``eval`` is refused: its camera ids and image size (and, for a
+    corpus, its people)."""
+    first = capture.cameras[capture.camera_ids[0]]
+    out = {"cameras": [str(c) for c in capture.camera_ids], "size": [first.width, first.height]}
+    if identities is not None:
+        out["identities"] = [str(i) for i in identities]
+    return out
+
+
+def check_same_data(recorded: dict | None, actual: dict, data_path, run_file) -> None:
+    """ValueError naming ``data_path`` and what differs when ``actual`` (a
+    :func:`data_signature`) is not the data ``recorded`` for the run; extra people in a
+    corpus are allowed (a corpus extended with ``synth --resume``)."""
+    if not isinstance(recorded, dict) or "cameras" not in recorded:
+        return
+    problems = []
+    missing = [c for c in recorded["cameras"] if c not in set(actual["cameras"])]
+    other = [c for c in actual["cameras"] if c not in set(recorded["cameras"])]
+    if missing:
+        problems.append(f"lacks camera(s) {', '.join(missing[:5])}")
+    if other:
+        problems.append(f"has camera(s) the run's data had not: {', '.join(other[:5])}")
+    if list(recorded.get("size", actual["size"])) != list(actual["size"]):
+        (W, H), (w, h) = recorded["size"], actual["size"]
+        problems.append(f"its images are {w}x{h}, the run's were {W}x{H}")
+    people = [i for i in recorded.get("identities", []) if i not in
+              set(actual.get("identities", []))]
+    if people:
+        problems.append(f"lacks the people {', '.join(people[:5])}")
+    if problems:
+        raise ValueError(f"{data_path}: not the data the run was fitted to ({run_file}): "
+                         + "; ".join(problems))

@@ -1,0 +1,293 @@
+"""Every command of the README's command table, fed each kind of bad input and bad output
+location it takes: exit status 2, exactly one ``pica-mi: error:`` line that names the file,
+camera or option at fault, no traceback, and every file already on disk byte-identical (no
+file added, changed or removed anywhere in the test's world).
+
+The table :data:`COMMANDS` maps a command to its cases; a new command joins with one entry.
+Each case is ``(label, argv, needle)``: ``argv`` and ``needle`` are format strings over the
+world's paths (:class:`World`)."""
+from __future__ import annotations
+
+import hashlib
+import json
+import shutil
+from dataclasses import dataclass
+from pathlib import Path
+
+import pytest
+
+
+@dataclass(frozen=True)
+class World:
+    root: Path        # everything below is snapshotted around each case
+    capture: Path     # a tiny PiCA capture
+    corpus: Path      # a tiny PVA corpus
+    pica: Path        # a fitted PiCA run
+    pva: Path         # a fitted PVA run
+    broken: Path      # a PiCA run whose pica.json is not JSON
+    nockpt: Path      # a PiCA run without checkpoints
+    other: Path       # a capture with other cameras than the PiCA run's
+    plain: Path       # a plain file
+    full: Path        # a non-empty folder
+    empty: Path       # an empty folder
+    missing: Path     # a path that does not exist
+
+    def fill(self, text: str) -> str:
+        return text.format(**{k: str(v) for k, v in self.__dict__.items()})
+
+
+COMMANDS: dict[str, list[tuple[str, list[str], str]]] = {
+    "synth": [
+        ("out is a file", ["synth", "--out", "{plain}"], "{plain}"),
+        ("out under a file", ["synth", "--out", "{plain}/sub"], "{plain}"),
+        ("out not empty", ["synth", "--out", "{full}"], "{full}"),
+        ("size 0", ["synth", "--out", "{missing}", "--size", "0"], "--size"),
+        ("identities 0", ["synth", "--out", "{missing}", "--preset", "pva", "--identities",
+                          "0"], "--identities"),
+        ("jobs 0", ["synth", "--out", "{missing}", "--jobs", "0"], "--jobs"),
+        ("missing head", ["synth", "--out", "{missing}", "--head", "{missing}.npz"],
+         "{missing}.npz"),
+    ],
+    "info": [
+        ("missing", ["info", "{missing}"], "{missing}"),
+        ("empty folder", ["info", "{empty}"], "{empty}"),
+        ("a plain file", ["info", "{plain}"], "{plain}"),
+    ],
+    "render capture": [
+        ("missing capture", ["render", "{missing}", "--out", "{missing}_out"], "{missing}"),
+        ("unknown camera", ["render", "{capture}", "--camera", "nope", "--out", "{missing}"],
+         "nope"),
+        ("fps 0", ["render", "{capture}", "--orbit", "2", "--fps", "0", "--out", "{missing}"],
+         "--fps"),
+        ("orbit 0", ["render", "{capture}", "--orbit", "0", "--out", "{missing}"], "--orbit"),
+        ("size -8", ["render", "{capture}", "--orbit", "2", "--size", "-8", "--out",
+                     "{missing}"], "--size"),
+        ("bad format", ["render", "{capture}", "--formats", "png,tiff", "--out", "{missing}"],
+         "tiff"),
+        ("out is a file", ["render", "{capture}", "--out", "{plain}"], "{plain}"),
+        ("out under a file", ["render", "{capture}", "--out", "{plain}/x"], "{plain}"),
+    ],
+    "assets import-ict": [
+        ("missing input", ["assets", "import-ict", "{missing}", "--out", "{missing}.npz"],
+         "{missing}"),
+        ("out is a folder", ["assets", "import-ict", "{empty}", "--out", "{full}"], "{empty}"),
+    ],
+    "fit pica": [
+        ("no capture", ["fit", "pica", "--out", "{missing}"], "--capture"),
+        ("capture missing", ["fit", "pica", "--capture", "{missing}", "--out", "{missing}_r"],
+         "{missing}"),
+        ("capture empty", ["fit", "pica", "--capture", "{empty}", "--out", "{missing}"],
+         "{empty}"),
+        ("out is a file", ["fit", "pica", "--capture", "{capture}", "--out", "{plain}"],
+         "{plain}"),
+        ("out not empty", ["fit", "pica", "--capture", "{capture}", "--out", "{full}"],
+         "{full}"),
+        ("iters 0", ["fit", "pica", "--capture", "{capture}", "--out", "{missing}",
+                     "--iters", "0"], "iters"),
+        ("batch -1", ["fit", "pica", "--capture", "{capture}", "--out", "{missing}",
+                      "--batch", "-1"], "batch_size"),
+        ("keep-checkpoints 0", ["fit", "pica", "--capture", "{capture}", "--out", "{missing}",
+                                "--keep-checkpoints", "0"], "keep_checkpoints"),
+        ("checkpoint-every 0", ["fit", "pica", "--capture", "{capture}", "--out", "{missing}",
+                                "--checkpoint-every", "0"], "checkpoint_every"),
+        ("threads 0", ["fit", "pica", "--capture", "{capture}", "--out", "{missing}",
+                       "--threads", "0"], "--threads"),
+        ("resume nothing", ["fit", "pica", "--out", "{empty}", "--resume"], "{empty}"),
+        ("resume other capture", ["fit", "pica", "--out", "{pica}", "--resume", "--capture",
+                                  "{other}"], "{other}"),
+    ],
+    "eval": [
+        ("missing run", ["eval", "{missing}", "--split", "train", "--out", "{missing}.json"],
+         "{missing}"),
+        ("run file not JSON", ["eval", "{broken}", "--split", "train", "--out",
+                               "{missing}.json"], "{broken}"),
+        ("no good checkpoint", ["eval", "{nockpt}", "--split", "train", "--out",
+                                "{missing}.json"], "{nockpt}"),
+        ("unknown split", ["eval", "{pica}", "--split", "bogus", "--out", "{missing}.json"],
+         "bogus"),
+        ("views on a PiCA run", ["eval", "{pica}", "--split", "train", "--views", "0",
+                                 "--out", "{missing}.json"], "--views"),
+        ("max-images 0", ["eval", "{pica}", "--split", "train", "--max-images", "0",
+                          "--out", "{missing}.json"], "--max-images"),
+        ("out is a folder", ["eval", "{pica}", "--split", "train", "--out", "{full}"],
+         "{full}"),
+        ("other capture", ["eval", "{pica}", "--split", "train", "--capture", "{other}",
+                           "--out", "{missing}.json"], "{other}"),
+        ("pva views 0", ["eval", "{pva}", "--split", "unseen-identities", "--views", "0",
+                         "--out", "{missing}.json"], "--views"),
+        ("pva views above the pool", ["eval", "{pva}", "--split", "unseen-identities",
+                                      "--views", "99", "--out", "{missing}.json"], "--views 99"),
+        ("pva samples 0", ["eval", "{pva}", "--split", "train", "--samples", "0",
+                           "--out", "{missing}.json"], "--samples"),
+        ("pva capture option", ["eval", "{pva}", "--split", "train", "--capture",
+                                "{capture}", "--out", "{missing}.json"], "--capture"),
+    ],
+    "render run": [
+        ("unknown camera", ["render", "{pica}", "--camera", "nope", "--out", "{missing}"],
+         "nope"),
+        ("unknown frame", ["render", "{pica}", "--segment", "nope", "--out", "{missing}"],
+         "nope"),
+        ("fps 0", ["render", "{pica}", "--orbit", "2", "--fps", "0", "--out", "{missing}"],
+         "--fps"),
+        ("steps 1", ["render", "{pica}", "--steps", "1", "--out", "{missing}"], "--steps"),
+        ("out is a file", ["render", "{pica}", "--out", "{plain}"], "{plain}"),
+        ("no good checkpoint", ["render", "{nockpt}", "--out", "{missing}"], "{nockpt}"),
+    ],
+    "fit pva": [
+        ("no corpus", ["fit", "pva", "--out", "{missing}"], "--corpus"),
+        ("a capture, not a corpus", ["fit", "pva", "--corpus", "{capture}", "--out",
+                                     "{missing}"], "{capture}"),
+        ("hidden 0", ["fit", "pva", "--corpus", "{corpus}", "--out", "{missing}",
+                      "--hidden", "0"], "--hidden"),
+        ("frequencies 0", ["fit", "pva", "--corpus", "{corpus}", "--out", "{missing}",
+                           "--frequencies", "0"], "--frequencies"),
+        ("iters 0", ["fit", "pva", "--corpus", "{corpus}", "--out", "{missing}",
+                     "--iters", "0"], "iters"),
+        ("rest without splits", ["fit", "pva", "--corpus", "{corpus}", "--out", "{missing}",
+                                 "--train-on-rest"], "--splits-from"),
+        ("splits-from missing", ["fit", "pva", "--corpus", "{corpus}", "--out", "{missing}",
+                                 "--splits-from", "{missing}.json"], "{missing}.json"),
+        ("out not empty", ["fit", "pva", "--corpus", "{corpus}", "--out", "{full}"],
+         "{full}"),
+    ],
+    "render pva": [
+        ("not a run", ["render", "pva", "{empty}", "--out", "{missing}"], "{empty}"),
+        ("inputs without cameras", ["render", "pva", "{pva}", "--inputs", "{plain}",
+                                    "--out", "{missing}"], "--cameras"),
+        ("unknown identity", ["render", "pva", "{pva}", "--identity", "nobody", "--out",
+                              "{missing}"], "nobody"),
+        ("views 0", ["render", "pva", "{pva}", "--views", "0", "--out", "{missing}"],
+         "--views"),
+        ("unknown camera", ["render", "pva", "{pva}", "--camera", "nope", "--out",
+                            "{missing}"], "nope"),
+    ],
+    "report pva": [
+        ("not a run", ["report", "pva", "{empty}", "--out", "{missing}"], "{empty}"),
+        ("bad samples", ["report", "pva", "a={pva}@x", "--out", "{missing}"], "@"),
+        ("label twice", ["report", "pva", "a={pva}", "a={pva}", "--out", "{missing}"],
+         "'a'"),
+        ("views 0", ["report", "pva", "{pva}", "--views", "0", "--out", "{missing}"],
+         "view counts"),
+        ("out is a file", ["report", "pva", "{pva}", "--out", "{plain}"], "{plain}"),
+    ],
+}
+
+CASES = [(command, *case) for command, cases in COMMANDS.items() for case in cases]
+
+
+def _snapshot(root: Path) -> dict[str, str]:
+    return {str(p.relative_to(root)) + ("/" if p.is_dir() else ""):
+            hashlib.sha256(p.read_bytes()).hexdigest() if p.is_file() else ""
+            for p in sorted(root.rglob("*"))}
+
+
+@pytest.fixture(scope="module")
+def world(tmp_path_factory, variant_name) -> World:
+    from pica_mi import methods
+    from pica_mi.cli.main import main
+
+    root = tmp_path_factory.mktemp("world")
+    made = tmp_path_factory.mktemp("made")
+    pica_ex = methods.get("pica").example(made / "p")
+    pva_ex = methods.get("pva").example(made / "v")
+    capture = Path(shutil.copytree(pica_ex["data"], root / "capture"))
+    corpus = Path(shutil.copytree(pva_ex["data"], root / "corpus"))
+    for name, data, ex in (("pica", capture, pica_ex), ("pva", corpus, pva_ex)):
+        spec = methods.get(name)
+        assert main(["fit", name, f"--{spec.data_option}", str(data), "--out",
+                     str(root / name), "--quiet", *ex["fit"]]) == 0
+    broken = Path(shutil.copytree(root / "pica", root / "broken"))
+    (broken / "pica.json").write_text("{not json")
+    nockpt = Path(shutil.copytree(root / "pica", root / "nockpt"))
+    for ckpt in (nockpt / "checkpoints").glob("*.pt"):
+        ckpt.unlink()
+    other = Path(shutil.copytree(capture, root / "other"))
+    krt = (other / "KRT").read_text().split("\n")
+    first = next(i for i, line in enumerate(krt) if line.strip())
+    krt[first] = "999999"
+    (other / "KRT").write_text("\n".join(krt))
+    plain = root / "plain.txt"
+    plain.write_text("plain\n")
+    full = root / "full"
+    full.mkdir()
+    (full / "keep.txt").write_text("keep\n")
+    empty = root / "empty"
+    empty.mkdir()
+    return World(root, capture, corpus, root / "pica", root / "pva", broken, nockpt, other,
+                 plain, full, empty, root / "missing")
+
+
+def test_every_command_of_the_readme_is_in_the_table():
+    import re
+
+    readme = (Path(__file__).resolve().parents[1] / "README.md").read_text()
+    table = readme[readme.index("## Commands"):readme.index("## Data formats")]
+    listed = set(re.findall(r"^\| `pica-mi ([a-z-]+(?: [a-z-]+)?)", table, re.M))
+    covered = {c.split()[0] for c in COMMANDS} | {c for c in COMMANDS}
+    for command in listed:
+        words = command.split()
+        assert command in covered or words[0] in covered, f"{command} has no bad-input cases"
+    assert len(CASES) >= 60
+
+
+@pytest.mark.parametrize("command, label, argv, needle", CASES,
+                         ids=[f"{c}: {label}" for c, label, _, _ in CASES])
+def test_bad_input_is_one_line_and_nothing_changes(world, capsys, command, label, argv,
+                                                   needle):
+    from pica_mi.cli.main import main
+
+    before = _snapshot(world.root)
+    code = main([world.fill(a) for a in argv])
+    out, err = capsys.readouterr()
+    lines = [line for line in err.splitlines() if line.strip()]
+    errors = [line for line in lines if line.startswith("pica-mi: error:")]
+    assert code == 2, (code, err)
+    assert len(errors) == 1 and "Traceback" not in err, err
+    assert world.fill(needle) in errors[0], errors[0]
+    assert _snapshot(world.root) == before, "files changed"
+
+
+def test_a_read_only_run_with_a_corrupt_newest_checkpoint_evaluates_with_the_older(
+        world, tmp_path, monkeypatch, capsys):
+    """The corrupt newest checkpoint cannot be renamed aside (a read-only folder: simulated,
+    the suite runs as root); the older good one is used and the file stays."""
+    import os
+
+    from pica_mi.cli.main import main
+
+    import torch
+
+    run = Path(shutil.copytree(world.pica, tmp_path / "run"))
+    newest = sorted((run / "checkpoints").glob("*.pt"))[-1]
+    state = torch.load(newest, weights_only=True)
+    state["step"] -= 1                                  # the older, good one
+    torch.save(state, newest.with_name(f"step_{state['step']:08d}.pt"))
+    newest.write_bytes(b"corrupt")
+    real = os.replace
+
+    def read_only(src, dst, *a, **k):
+        if Path(src).parent == run / "checkpoints":
+            raise PermissionError(13, "Permission denied", str(src))
+        return real(src, dst, *a, **k)
+
+    monkeypatch.setattr(os, "replace", read_only)
+    out = tmp_path / "m.json"
+    assert main(["eval", str(run), "--split", "train", "--out", str(out), "--lpips", "none",
+                 "--quiet", "--max-images", "1"]) == 0, capsys.readouterr().err
+    assert newest.read_bytes() == b"corrupt"
+    assert json.loads(out.read_text())["train"]["n_images"] == 1
+
+
+def test_a_checkpoint_of_another_model_is_one_line(world, tmp_path, capsys):
+    """A well-formed checkpoint that does not fit the run's model (its configuration was
+    edited): one line naming the checkpoint, not a traceback."""
+    from pica_mi.cli.main import main
+
+    run = Path(shutil.copytree(world.pica, tmp_path / "run"))
+    info = json.loads((run / "pica.json").read_text())
+    info["config"]["model"]["latent_channels"] = 3
+    (run / "pica.json").write_text(json.dumps(info))
+    assert main(["eval", str(run), "--split", "train", "--out", str(tmp_path / "m.json"),
+                 "--quiet"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "does not fit this run's model" in err[0] and ".pt" in err[0]
