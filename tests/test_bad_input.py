@@ -669,6 +669,75 @@ def test_fit_on_a_broken_capture_writes_no_run(cap, tmp_path, capsys, variant_na
     assert not run.exists()
 
 
+def _fail_after(monkeypatch, module, name, calls: int):
+    """Make ``module.name`` raise OSError (a full disk) on its ``calls``-th call."""
+    real = getattr(module, name)
+    count = {"n": 0}
+
+    def flaky(*args, **kwargs):
+        count["n"] += 1
+        if count["n"] >= calls:
+            raise OSError(28, "No space left on device")
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(module, name, flaky)
+
+
+def test_failed_head_save_keeps_the_old_file(head_npz, tmp_path, monkeypatch):
+    """A HeadModel.save_npz that fails half-way (after a few arrays) leaves the old npz
+    byte-identical and no temporary file."""
+    from pica_mi.head import HeadModel
+
+    out = Path(shutil.copy(head_npz, tmp_path / "head.npz"))
+    before = out.read_bytes()
+    head = HeadModel.load_npz(out)
+    head.vertices = head.vertices * 2
+    _fail_after(monkeypatch, np.lib.format, "write_array", 4)
+    with pytest.raises(OSError, match="No space left"):
+        head.save_npz(out)
+    assert out.read_bytes() == before and not stray_files(tmp_path)
+
+
+def test_failed_head_obj_write_keeps_the_old_file(tmp_path, monkeypatch):
+    """pica_mi.head.obj.write_obj (.obj and .obj.gz) failing half-way through writing the
+    bytes (a full disk) leaves the old file byte-identical."""
+    import builtins
+
+    import pica_mi.io
+    from pica_mi.head.obj import write_obj
+
+    class HalfWriter:
+        def __init__(self, fh):
+            self.fh = fh
+
+        def write(self, data):
+            self.fh.write(data[:len(data) // 2])
+            raise OSError(28, "No space left on device")
+
+        def __enter__(self):
+            return self
+
+        def __exit__(self, *exc):
+            self.fh.close()
+
+    real_open = builtins.open
+
+    def half_open(file, mode="r", *args, **kwargs):
+        fh = real_open(file, mode, *args, **kwargs)
+        return HalfWriter(fh) if "w" in mode or "x" in mode else fh
+
+    v, f, uv, fuv = _tetra()
+    for name in ("m.obj", "m.obj.gz"):
+        out = write_obj(tmp_path / name, v, f, uv, fuv)
+        before = out.read_bytes()
+        with monkeypatch.context() as m:
+            m.setattr(pica_mi.io, "open", half_open, raising=False)
+            m.setattr(builtins, "open", half_open)
+            with pytest.raises(OSError, match="No space left"):
+                write_obj(out, v * 2, f, uv, fuv)
+        assert out.read_bytes() == before and not stray_files(tmp_path)
+
+
 def test_fit_into_a_non_empty_folder_keeps_it(cap, tmp_path, capsys, variant_name):
     run = tmp_path / "run"
     run.mkdir()

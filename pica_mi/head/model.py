@@ -244,7 +244,11 @@ class HeadModel:
 
     # ------------------------------------------------------------------ io
     def save_npz(self, path: str | Path, compressed: bool = True) -> Path:
-        """Write the package npz format (keys in the module docstring)."""
+        """Write the package npz format (keys in the module docstring), atomically
+        (:func:`pica_mi.io.atomic_path`): a failed write (a full disk, Ctrl-C) leaves an
+        existing file at ``path`` as it was. Returns ``path``."""
+        from pica_mi.io import atomic_path
+
         path = Path(path)
         names = list(self.parts)
         offsets = np.concatenate([[0], np.cumsum([self.parts[n].size for n in names])])
@@ -269,8 +273,9 @@ class HeadModel:
             "landmark_names": np.array(lm, dtype=str),
             "landmark_indices": np.array([self.landmarks[n] for n in lm], np.int32),
         }
-        with open(path, "wb") as fh:
-            (np.savez_compressed if compressed else np.savez)(fh, **data)
+        with atomic_path(path) as tmp:
+            with open(tmp, "xb") as fh:
+                (np.savez_compressed if compressed else np.savez)(fh, **data)
         return path
 
     @classmethod

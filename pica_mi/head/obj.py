@@ -13,6 +13,8 @@ from pathlib import Path
 
 import numpy as np
 
+from pica_mi.io import atomic_write_bytes
+
 __all__ = ["ObjMesh", "read_obj", "read_obj_vertices", "write_obj", "fan_triangulate"]
 
 
@@ -138,7 +140,8 @@ def write_obj(path: str | Path, vertices: np.ndarray, faces: np.ndarray,
               mtllib: str | None = None, material: str | None = None) -> Path:
     """Write a triangle (or polygon, (F, K)) mesh; gzip-compressed when ``path`` ends in ``.gz``.
 
-    vertices (V, 3); faces (F, K) 0-based; uvs (T, 2) and face_uvs (F, K) optional.
+    vertices (V, 3); faces (F, K) 0-based; uvs (T, 2) and face_uvs (F, K) optional. The file
+    is written atomically (:func:`pica_mi.io.atomic_write_bytes`).
     """
     path = Path(path)
     vertices = np.asarray(vertices, np.float64)
@@ -161,8 +164,5 @@ def write_obj(path: str | Path, vertices: np.ndarray, faces: np.ndarray,
                              for row in (faces + 1).tolist()))
     data = "".join(parts).encode()
     if path.name.endswith(".gz"):
-        with gzip.open(path, "wb", compresslevel=6) as fh:
-            fh.write(data)
-    else:
-        path.write_bytes(data)
-    return path
+        data = gzip.compress(data, compresslevel=6)
+    return atomic_write_bytes(path, data)
