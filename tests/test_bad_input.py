@@ -247,6 +247,24 @@ def _exr_truncated(p):
     p.unlink()
 
 
+def png_bomb(path: Path, width=20000, height=20000, bits=16) -> Path:
+    """A small PNG whose IHDR declares ``width`` x ``height`` RGB pixels (a decompression
+    bomb's header) followed by a short IDAT and IEND: valid chunk structure and CRCs."""
+    import struct
+    import zlib
+
+    def chunk(ctype: bytes, body: bytes) -> bytes:
+        return (struct.pack(">I", len(body)) + ctype + body
+                + struct.pack(">I", zlib.crc32(ctype + body) & 0xFFFFFFFF))
+
+    path.write_bytes(b"\x89PNG\r\n\x1a\n"
+                     + chunk(b"IHDR", struct.pack(">IIBBBBB", width, height, bits, 2, 0, 0, 0))
+                     + chunk(b"IDAT", zlib.compress(b"\0" * 4096)) + chunk(b"IEND", b""))
+    return path
+
+
+BOMB = "declares 20000 x 20000 pixels, above the limit of 67108864 pixels"
+
 IMAGE_CASES = {
     "missing image": (lambda p: p.unlink(), ".png", "file not found", "images missing"),
     "wrong size": (_wrong_size, ".png", "image is 7x5, expected 16x12 (WxH)", None),
@@ -257,6 +275,8 @@ IMAGE_CASES = {
     "EXR with NaN/inf": (_exr([np.nan, np.inf, -np.inf]), ".exr",
                          "3 non-finite (NaN/inf) values", None),
     "truncated EXR": (_exr_truncated, ".exr", "cannot read EXR", None),
+    "16-bit PNG bomb": (png_bomb, ".png", BOMB, None),
+    "8-bit PNG bomb": (lambda p: png_bomb(p, bits=8), ".png", BOMB, None),
 }
 
 
@@ -276,6 +296,57 @@ def test_bad_image(cap, capsys, case):
     assert str(exc.value).startswith(f"{path}: {problem}")
     # presence problems show without --check, broken files with it
     assert_info_problem(cli(capsys, "info", cap, "--check"), path, info_problem or problem)
+
+
+def test_image_bomb_texture_is_refused_before_decoding(cap, capsys):
+    """A 16-bit PNG texture declaring 20000 x 20000 pixels (no expected size to catch it) is
+    refused from its header: read_image, Capture.texture and info --check, in little memory."""
+    import tracemalloc
+
+    tex = png_bomb(cap / "unwrapped_uv_1024" / "E001_neutral" / "average" / "000001.png")
+    c = Capture.open(cap)
+    tracemalloc.start()
+    try:
+        for read in (lambda: read_image(tex), lambda: c.texture("E001_neutral", "000001")):
+            with pytest.raises(CaptureError) as exc:
+                read()
+            assert str(exc.value).startswith(f"{tex}: {BOMB}")
+        _, peak = tracemalloc.get_traced_memory()
+    finally:
+        tracemalloc.stop()
+    assert peak < 50e6, peak
+    assert_info_problem(cli(capsys, "info", cap, "--check"), tex, BOMB)
+
+
+@pytest.mark.parametrize("ext", [".png", ".exr", ".jpg"])
+def test_image_pixel_limit_from_the_environment(tmp_path, monkeypatch, ext):
+    """PICA_MI_MAX_IMAGE_PIXELS lowers (or raises) the limit, for every format and bit
+    depth; a garbled value is one clear error."""
+    from PIL import Image
+
+    from pica_mi.capture import read_mask
+
+    rgb = np.full((H, W, 3), 0.5, np.float32)
+    paths = [tmp_path / f"a{ext}"]
+    if ext == ".jpg":
+        Image.fromarray(np.full((H, W, 3), 128, np.uint8)).save(paths[0])
+    else:
+        write_image(paths[0], rgb)
+    if ext == ".png":
+        paths.append(write_image(tmp_path / "b16.png", rgb, bit_depth=16))
+    monkeypatch.setenv("PICA_MI_MAX_IMAGE_PIXELS", str(W * H - 1))
+    for path in paths:
+        for read in (read_image, read_mask):
+            with pytest.raises(CaptureError) as exc:
+                read(path)
+            assert str(exc.value).startswith(
+                f"{path}: declares {W} x {H} pixels, above the limit of {W * H - 1} pixels")
+    monkeypatch.setenv("PICA_MI_MAX_IMAGE_PIXELS", str(W * H))
+    assert read_image(paths[0]).shape == (H, W, 3)
+    monkeypatch.setenv("PICA_MI_MAX_IMAGE_PIXELS", "lots")
+    with pytest.raises(CaptureError, match="PICA_MI_MAX_IMAGE_PIXELS: must be a positive "
+                                           "integer, got 'lots'"):
+        read_image(paths[0])
 
 
 def test_nan_exr_in_a_transforms_json_capture(cap, capsys, tmp_path):

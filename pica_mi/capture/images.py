@@ -16,6 +16,14 @@ reader never sees a half-written file. Every failed read raises
 against the PNG chunk lengths, CRCs and ``IEND``), undecodable, non-finite values, or a size
 other than ``expect_size=(W, H)``.
 
+Pixel limit (decompression bombs): every decode of every format and bit depth (PNG 8-bit via
+Pillow, PNG 16-bit via the decoder below, JPEG, EXR) goes through :func:`_decode`, which
+reads the size the file's header declares and refuses more than :func:`max_image_pixels`
+pixels (default :data:`MAX_PIXELS` = 8192 x 8192; the environment variable
+``PICA_MI_MAX_IMAGE_PIXELS`` overrides it) before decompressing anything, with
+``CaptureError(path, "declares W x H pixels, above the limit of N pixels ...")``. (Pillow's
+own ``Image.MAX_IMAGE_PIXELS`` check still applies to 8-bit PNG and JPEG above it.)
+
 16-bit PNGs are decoded by the small decoder below (Pillow reduces 16-bit RGB to 8 bits).
 Rows filtered with PNG's Average or Paeth filters decode in a Python loop, slowly (seconds
 for a few megapixels); the files this package writes use the Up filter and decode fast.
@@ -37,6 +45,34 @@ from pica_mi.io import atomic_path, atomic_write_bytes
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 IMAGE_EXTENSIONS = (".png", ".exr", ".jpg", ".jpeg")
 _PNG_CHANNELS = {0: 1, 2: 3, 3: 1, 4: 2, 6: 4}
+#: Default largest number of pixels (W * H) an image may declare to be decoded.
+MAX_PIXELS = 8192 * 8192
+MAX_PIXELS_ENV = "PICA_MI_MAX_IMAGE_PIXELS"
+
+
+def max_image_pixels() -> int:
+    """The pixel limit of every image decode: ``$PICA_MI_MAX_IMAGE_PIXELS`` when set (a
+    positive integer), else :data:`MAX_PIXELS`. Read on each call."""
+    env = os.environ.get(MAX_PIXELS_ENV)
+    if env is None or env.strip() == "":
+        return MAX_PIXELS
+    try:
+        limit = int(env.strip())
+    except ValueError:
+        limit = 0
+    if limit <= 0:
+        raise CaptureError(MAX_PIXELS_ENV, f"must be a positive integer, got {env!r}")
+    return limit
+
+
+def _check_pixels(path: Path, size: tuple[int, int]) -> None:
+    """The one pixel-limit guard: refuse a declared ``(W, H)`` above :func:`max_image_pixels`."""
+    w, h = (int(s) for s in size)
+    limit = max_image_pixels()
+    if w * h > limit:
+        raise CaptureError(path, f"declares {w} x {h} pixels, above the limit of {limit} "
+                                 f"pixels (a decompression bomb? set {MAX_PIXELS_ENV} to "
+                                 f"allow larger images)")
 
 
 # ---------------------------------------------------------------------------- sRGB curve
@@ -168,11 +204,12 @@ def _decode_png16(ihdr: dict, idat: bytes, path: Path) -> np.ndarray:
     if ihdr["interlace"]:
         raise CaptureError(path, "interlaced 16-bit PNG is not supported")
     w, h, ch = ihdr["width"], ihdr["height"], _PNG_CHANNELS[ihdr["color"]]
-    try:
-        raw = zlib.decompressobj().decompress(idat)
+    stride = w * ch * 2
+    try:  # never inflate more than the declared image needs
+        raw = zlib.decompressobj().decompress(idat, h * (stride + 1))
     except zlib.error as exc:
         raise CaptureError(path, f"corrupt PNG image data ({exc})") from None
-    data = _unfilter(raw, h, w * ch * 2, ch * 2, path)
+    data = _unfilter(raw, h, stride, ch * 2, path)
     return data.view(">u2").reshape(h, w, ch).astype(np.uint16)
 
 
@@ -202,13 +239,18 @@ def _encode_png(arr: np.ndarray) -> bytes:
     ])
 
 
-def _read_png_raw(path: Path, expect_size) -> tuple[np.ndarray, int]:
-    """Decode a PNG to its stored integer samples (H, W, C) and bit depth (8 or 16)."""
+def _open_png(path: Path, want: str):
+    """Header of a PNG: ``((W, H), decode)``, ``decode()`` giving the stored integer samples
+    (H, W, C) and the bit depth (8 or 16). The chunk structure and CRCs are checked here."""
     data = _read_bytes(path)
     ihdr, idat = _png_parse(data, path)
-    _check_size(path, (ihdr["width"], ihdr["height"]), expect_size)
     if ihdr["bits"] == 16:
-        return _decode_png16(ihdr, idat, path), 16
+        return (ihdr["width"], ihdr["height"]), lambda: (_decode_png16(ihdr, idat, path), 16)
+    return (ihdr["width"], ihdr["height"]), lambda: (_decode_pil(data, path, "PNG"), 8)
+
+
+def _decode_pil(data: bytes, path: Path, what: str) -> np.ndarray:
+    """Pillow decode of 8-bit PNG / JPEG bytes to (H, W, C) uint8."""
     from PIL import Image
 
     try:
@@ -221,31 +263,24 @@ def _read_png_raw(path: Path, expect_size) -> tuple[np.ndarray, int]:
             elif im.mode not in ("L", "LA", "RGB", "RGBA"):
                 im = im.convert("RGBA" if "A" in im.getbands() else "RGB")
             arr = np.asarray(im)
-    except CaptureError:
-        raise
     except Exception as exc:  # Pillow raises OSError, SyntaxError, ValueError, zlib.error
-        raise CaptureError(path, f"cannot decode PNG ({exc})") from None
+        raise CaptureError(path, f"cannot decode {what} ({exc})") from None
     if arr.ndim == 2:
         arr = arr[:, :, None]
-    return arr.astype(np.uint8, copy=False), 8
+    return arr.astype(np.uint8, copy=False)
 
 
-def _read_pil(path: Path, expect_size) -> tuple[np.ndarray, int]:
+def _open_pil(path: Path, want: str):
+    """Header of a JPEG (any Pillow format): ``((W, H), decode)`` as :func:`_open_png`."""
     from PIL import Image
 
     data = _read_bytes(path)
     try:
-        with Image.open(io.BytesIO(data)) as im:
-            im.load()
-            if im.mode not in ("L", "LA", "RGB", "RGBA"):
-                im = im.convert("RGBA" if "A" in im.getbands() else "RGB")
-            arr = np.asarray(im)
+        with Image.open(io.BytesIO(data)) as im:  # lazy: reads the header only
+            size = im.size
     except Exception as exc:
         raise CaptureError(path, f"cannot decode image ({exc})") from None
-    if arr.ndim == 2:
-        arr = arr[:, :, None]
-    _check_size(path, (arr.shape[1], arr.shape[0]), expect_size)
-    return arr, 8
+    return size, lambda: (_decode_pil(data, path, "image"), 8)
 
 
 # ---------------------------------------------------------------------------- EXR
@@ -259,6 +294,36 @@ def _read_exr(path: Path) -> dict[str, np.ndarray]:
             return {name: np.asarray(ch.pixels) for name, ch in f.channels().items()}
     except Exception as exc:  # OpenEXR raises RuntimeError for truncated / corrupt files
         raise CaptureError(path, f"cannot read EXR ({exc})") from None
+
+
+def _exr_size(path: Path) -> tuple[int, int]:
+    import OpenEXR
+
+    if not path.is_file():
+        raise CaptureError(path, "file not found" if not path.exists() else "not a file")
+    try:
+        with OpenEXR.File(str(path), header_only=True) as f:
+            (x0, y0), (x1, y1) = f.header()["dataWindow"]
+    except Exception as exc:
+        raise CaptureError(path, f"cannot read EXR header ({exc})") from None
+    return int(x1 - x0 + 1), int(y1 - y0 + 1)
+
+
+def _open_exr(path: Path, want: str):
+    """Header of an EXR: ``((W, H), decode)``, ``decode()`` giving float32 (H, W, C)."""
+    return _exr_size(path), lambda: _exr_channels(path, _read_exr(path), want)
+
+
+def _decode(path: Path, expect_size, want: str):
+    """Every image decode: the size the header declares is checked against the pixel limit
+    (:func:`_check_pixels`) and ``expect_size`` before anything is decompressed. Returns
+    float32 (H, W, C) for EXR, else ``(integer samples (H, W, C), bits)``."""
+    ext = _ext(path)
+    opener = _open_png if ext == ".png" else _open_exr if ext == ".exr" else _open_pil
+    size, decode = opener(path, want)
+    _check_pixels(path, size)
+    _check_size(path, size, expect_size)
+    return decode()
 
 
 def _exr_channels(path: Path, channels: dict[str, np.ndarray], want: str) -> np.ndarray:
@@ -328,16 +393,7 @@ def image_size(path: str | os.PathLike) -> tuple[int, int]:
             raise CaptureError(path, "not a PNG file or truncated header")
         return struct.unpack(">II", head[16:24])
     if ext == ".exr":
-        import OpenEXR
-
-        if not path.is_file():
-            raise CaptureError(path, "file not found")
-        try:
-            with OpenEXR.File(str(path), header_only=True) as f:
-                (x0, y0), (x1, y1) = f.header()["dataWindow"]
-        except Exception as exc:
-            raise CaptureError(path, f"cannot read EXR header ({exc})") from None
-        return int(x1 - x0 + 1), int(y1 - y0 + 1)
+        return _exr_size(path)
     from PIL import Image
 
     try:
@@ -354,16 +410,13 @@ def read_image(path: str | os.PathLike, expect_size: tuple[int, int] | None = No
     """Read an image as LINEAR float32 ``(H, W, 3)`` RGB or ``(H, W, 4)`` RGBA.
 
     PNG / JPEG colour channels are sRGB-decoded, alpha is linear; EXR is read as stored.
-    ``expect_size=(W, H)`` raises CaptureError on any other size.
+    ``expect_size=(W, H)`` raises CaptureError on any other size, and so does an image
+    declaring more than :func:`max_image_pixels` pixels (checked from the header).
     """
     path = Path(path)
-    ext = _ext(path)
-    if ext == ".exr":
-        arr = _exr_channels(path, _read_exr(path), "image")
-        _check_size(path, (arr.shape[1], arr.shape[0]), expect_size)
-        return arr
-    raw, bits = _read_png_raw(path, expect_size) if ext == ".png" else _read_pil(path,
-                                                                                 expect_size)
+    if _ext(path) == ".exr":
+        return _decode(path, expect_size, "image")
+    raw, bits = _decode(path, expect_size, "image")
     lut = _decode_lut(bits)
     ch = raw.shape[2]
     colour_ch = 1 if ch <= 2 else 3
@@ -381,13 +434,9 @@ def read_mask(path: str | os.PathLike, expect_size: tuple[int, int] | None = Non
     """Read a mask as float32 ``(H, W)`` in [0, 1] (first channel; no colour transform).
     EXR masks use channel Y, else A, else R, and are clipped to [0, 1]."""
     path = Path(path)
-    ext = _ext(path)
-    if ext == ".exr":
-        arr = _exr_channels(path, _read_exr(path), "mask")[:, :, 0]
-        _check_size(path, (arr.shape[1], arr.shape[0]), expect_size)
-        return np.clip(arr, 0.0, 1.0)
-    raw, bits = _read_png_raw(path, expect_size) if ext == ".png" else _read_pil(path,
-                                                                                 expect_size)
+    if _ext(path) == ".exr":
+        return np.clip(_decode(path, expect_size, "mask")[:, :, 0], 0.0, 1.0)
+    raw, bits = _decode(path, expect_size, "mask")
     return raw[:, :, 0].astype(np.float32) / np.float32((1 << bits) - 1)
 
 
