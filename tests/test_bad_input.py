@@ -387,6 +387,11 @@ MESH_CASES = {
                   ":15: face with 4 vertices is a polygon"),
     "non-numeric vertex": (lambda p: p.write_text(p.read_text().replace("v 1", "v x", 1)),
                            "read_obj", ":2: non-numeric vertex"),
+    "NaN vertex": (lambda p: p.write_text(p.read_text().replace("v 1 61 1", "v 1 nan 1")),
+                   "tracked_mesh", ":4: non-finite vertex coordinates (first at vertex 2)"),
+    "inf vertex (read_obj)": (lambda p: p.write_text(p.read_text().replace("v 61 1 1",
+                                                                           "v 61 -inf 1")),
+                              "read_obj", ":3: non-finite vertex coordinates (first at vertex 1)"),
 }
 
 
@@ -407,6 +412,17 @@ def test_bad_tracked_mesh(cap, capsys, case, variant_name):
     assert_cli_error(cli(capsys, "render", cap, "--segment", "E002_smile", "--frame", "000001",
                          "--out", out, "--formats", "png", "--quiet"), path, problem)
     assert not out.exists()
+
+
+def test_nan_in_the_topology_mesh_is_one_problem(cap, capsys):
+    """The first tracked mesh (the one the shared topology is read from) with a NaN vertex:
+    info --check lists it once, not once per frame."""
+    path = mesh(cap, "E001_neutral", "000000")
+    path.write_text(path.read_text().replace("v 0 60 0", "v 0 nan 0"))
+    with pytest.raises(CaptureError, match="non-finite vertex coordinates"):
+        Capture.open(cap).mesh_topology()
+    assert_info_problem(cli(capsys, "info", cap, "--check"), f"{path}:4",
+                        "non-finite vertex coordinates (first at vertex 2)")
 
 
 POSE_CASES = {
@@ -807,6 +823,31 @@ def test_failed_head_obj_write_keeps_the_old_file(tmp_path, monkeypatch):
             with pytest.raises(OSError, match="No space left"):
                 write_obj(out, v * 2, f, uv, fuv)
         assert out.read_bytes() == before and not stray_files(tmp_path)
+
+
+def _nan_vertex(cap: Path) -> Path:
+    path = mesh(cap, "E001_neutral", "000000")
+    path.write_text(path.read_text().replace("v 0 60 0", "v 0 nan 0"))
+    return Path(f"{path}:4")
+
+
+FIT_CASES = {
+    "NaN tracked-mesh vertex": (_nan_vertex, "non-finite vertex coordinates (first at vertex 2)"),
+}
+
+
+@pytest.mark.parametrize("case", FIT_CASES, ids=list(FIT_CASES))
+def test_fit_on_bad_tracked_data_writes_no_run(cap, tmp_path, capsys, case, variant_name):
+    """Tracked-mesh data that used to surface mid-fit as a traceback (FloatingPointError,
+    IndexError) is one error line before the run folder is made, and an info --check
+    problem."""
+    edit, problem = FIT_CASES[case]
+    where = edit(cap)
+    run = tmp_path / "run"
+    assert_cli_error(cli(capsys, "fit", "pica", "--capture", cap, "--out", run,
+                         "--heldout-cameras", "1", "--iters", "1", "--quiet"), where, problem)
+    assert not run.exists()
+    assert_info_problem(cli(capsys, "info", cap, "--check"), where, problem)
 
 
 def test_fit_into_a_non_empty_folder_keeps_it(cap, tmp_path, capsys, variant_name):

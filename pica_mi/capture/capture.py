@@ -473,7 +473,8 @@ class Capture:
             try:
                 fn(*args)
             except CaptureError as exc:
-                problems.append(str(exc))
+                if str(exc) not in problems:  # e.g. a broken topology mesh, once
+                    problems.append(str(exc))
 
         for seg, f in self.frames():
             for cam, camera in self.cameras.items():

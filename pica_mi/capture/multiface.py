@@ -159,8 +159,8 @@ def read_obj(path: str | os.PathLike, vertices_only: bool = False) -> dict:
     """Read a triangle OBJ: ``{vertices (V, 3) float32, faces (F, 3) int32, uvs (T, 2)
     float32, face_uvs (F, 3) int32}`` (0-based; ``uvs`` (0, 2) and ``face_uvs`` (0, 3) without
     texture coordinates). ``vertices_only`` skips faces and uvs (they are then None).
-    Polygons with more than 3 vertices, bad indices or non-numeric values raise CaptureError
-    naming the file and line."""
+    Polygons with more than 3 vertices, bad indices, non-numeric or non-finite (NaN / inf)
+    values raise CaptureError naming the file and line (and the 0-based vertex index)."""
     path = Path(path)
     text = _read_text(path)
     v_rows, v_lines, vt_rows, vt_lines, f_rows, f_lines = [], [], [], [], [], []
@@ -177,15 +177,28 @@ def read_obj(path: str | os.PathLike, vertices_only: bool = False) -> dict:
         elif head[:2] in ("f ", "f\t"):
             f_rows.append(line[2:])
             f_lines.append(no)
-    vertices = _parse_floats(path, v_rows, v_lines, 3, "vertex")
-    result = {"vertices": vertices.astype(np.float32), "faces": None, "uvs": None,
-              "face_uvs": None}
+    with np.errstate(over="ignore"):
+        vertices = _parse_floats(path, v_rows, v_lines, 3, "vertex").astype(np.float32)
+    _check_finite(path, vertices, v_lines, "vertex coordinates", "vertex")
+    result = {"vertices": vertices, "faces": None, "uvs": None, "face_uvs": None}
     if vertices_only:
         return result
-    uvs = _parse_floats(path, vt_rows, vt_lines, 2, "texture coordinate").astype(np.float32)
+    with np.errstate(over="ignore"):
+        uvs = _parse_floats(path, vt_rows, vt_lines, 2, "texture coordinate").astype(np.float32)
+    _check_finite(path, uvs, vt_lines, "texture coordinates", "texture coordinate")
     faces, face_uvs = _parse_faces(path, f_rows, f_lines, len(vertices), len(uvs))
     result.update(faces=faces, uvs=uvs, face_uvs=face_uvs)
     return result
+
+
+def _check_finite(path: Path, values: np.ndarray, lines: list[int], what: str, one: str
+                  ) -> None:
+    """CaptureError ``<path>:<line>: non-finite <what> (first at <one> K)`` (K 0-based) for
+    NaN / inf (or beyond float32) values."""
+    bad = ~np.isfinite(values).all(axis=1)
+    if bad.any():
+        k = int(np.argmax(bad))
+        raise CaptureError(f"{path}:{lines[k]}", f"non-finite {what} (first at {one} {k})")
 
 
 def _parse_floats(path: Path, rows: list[str], lines: list[int], dim: int, what: str
