@@ -425,6 +425,38 @@ def test_nan_in_the_topology_mesh_is_one_problem(cap, capsys):
                         "non-finite vertex coordinates (first at vertex 2)")
 
 
+PARTS_CASES = {
+    "index out of range": ('{"hair": [0, 1, 4], "mouth": [2]}',
+                           "part 'hair': vertex index 4 (entry 2) out of range [0, 4)"),
+    "negative index": ('{"mouth": [-1]}', "part 'mouth': vertex index -1 (entry 0) out of range"),
+    "float index": ('{"mouth": [1.5]}', "part 'mouth': vertex indices must be a list of "
+                                        "integers, got '1.5'"),
+    "not a list": ('{"mouth": 3}', "part 'mouth': vertex indices must be a list of integers"),
+    "empty name": ('{"": [0]}', "part name '' must be a non-empty string"),
+    "not an object": ('[[0, 1]]', "must be a JSON object of part name -> list of vertex"),
+    "not JSON": ('{"mouth": [0,', "cannot read JSON"),
+}
+
+
+@pytest.mark.parametrize("case", PARTS_CASES, ids=list(PARTS_CASES))
+def test_bad_parts_json(cap, capsys, case):
+    text, problem = PARTS_CASES[case]
+    path = cap / "tracked_mesh" / "parts.json"
+    path.write_text(text)
+    with pytest.raises(CaptureError) as exc:
+        Capture.open(cap).parts()
+    assert str(exc.value).startswith(f"{path}: ") and problem in str(exc.value)
+    assert_info_problem(cli(capsys, "info", cap, "--check"), path, problem)
+
+
+def test_good_parts_json(cap):
+    (cap / "tracked_mesh" / "parts.json").write_text('{"hair": [0, 3], "mouth": []}')
+    parts = Capture.open(cap).parts()
+    assert sorted(parts) == ["hair", "mouth"] and parts["hair"].tolist() == [0, 3]
+    (cap / "tracked_mesh" / "parts.json").unlink()
+    assert Capture.open(cap).parts() == {}
+
+
 POSE_CASES = {
     "too few numbers": ("1 0 0 0\n0 1 0 0\n", "head pose needs 12 numbers (3x4), got 8"),
     "non-numeric": ("1 0 0 0\n0 1 0 0\n0 0 one 0\n", "head pose has non-numeric values"),
@@ -831,8 +863,16 @@ def _nan_vertex(cap: Path) -> Path:
     return Path(f"{path}:4")
 
 
+def _bad_parts(cap: Path) -> Path:
+    path = cap / "tracked_mesh" / "parts.json"
+    path.write_text('{"hair": [0, 1, 99], "mouth": [2]}')
+    return path
+
+
 FIT_CASES = {
     "NaN tracked-mesh vertex": (_nan_vertex, "non-finite vertex coordinates (first at vertex 2)"),
+    "parts.json index out of range": (_bad_parts, "part 'hair': vertex index 99 (entry 2) out "
+                                                  "of range [0, 4)"),
 }
 
 

@@ -198,6 +198,10 @@ class Capture:
     def texture_path(self, segment: str, frame: str | int) -> Path | None:
         return None
 
+    def parts_path(self) -> Path | None:
+        """The file of named vertex parts of the tracked meshes (see :meth:`parts`)."""
+        return None
+
     def _parse_mesh_vertices(self, path: Path) -> np.ndarray:
         raise NotImplementedError
 
@@ -363,6 +367,48 @@ class Capture:
                                              f"{mine[k].tolist()} vs {shared[k].tolist()}")
         return verts
 
+    def parts(self) -> dict[str, np.ndarray]:
+        """Named vertex parts of the tracked meshes: part name -> (N,) int64 vertex indices,
+        from :meth:`parts_path` (Multiface: ``tracked_mesh/parts.json``, a JSON object of
+        name -> list of vertex indices); ``{}`` where the capture has none. Raises
+        CaptureError naming the file and the part for a name that is not a non-empty string,
+        indices that are not integers or lie outside ``[0, V)`` (V: the tracked meshes'
+        vertex count)."""
+        path = self.parts_path()
+        if path is None or not path.is_file():
+            return {}
+        try:
+            data = json.loads(path.read_text(encoding="utf-8"))
+        except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+            raise CaptureError(path, f"cannot read JSON ({exc})") from None
+        if not isinstance(data, dict):
+            raise CaptureError(path, "must be a JSON object of part name -> list of vertex "
+                                     f"indices, got {type(data).__name__}")
+        nverts = None
+        if self.mesh_topology() is not None:
+            nverts = self._topology_info[1]
+        parts: dict[str, np.ndarray] = {}
+        for name, idx in data.items():
+            if not isinstance(name, str) or not name.strip():
+                raise CaptureError(path, f"part name {name!r} must be a non-empty string")
+            if not isinstance(idx, list) or not all(
+                    isinstance(i, int) and not isinstance(i, bool) for i in idx):
+                bad = idx if not isinstance(idx, list) else next(
+                    i for i in idx if not isinstance(i, int) or isinstance(i, bool))
+                raise CaptureError(path, f"part {name!r}: vertex indices must be a list of "
+                                         f"integers, got {str(bad)[:40]!r}")
+            arr = np.array(idx, dtype=np.int64)
+            out = (arr < 0) | (arr >= nverts) if nverts is not None else arr < 0
+            if out.any():
+                k = int(np.argmax(out))
+                bound = f"[0, {nverts})" if nverts is not None else ">= 0"
+                raise CaptureError(path, f"part {name!r}: vertex index {int(arr[k])} (entry {k}) "
+                                         f"out of range {bound}"
+                                         + (f", the tracked meshes have {nverts} vertices"
+                                            if nverts is not None else ""))
+            parts[name] = arr
+        return parts
+
     def head_pose(self, segment: str, frame: str | int) -> np.ndarray | None:
         """(3, 4) float64 ``[R | t]`` with ``x_world = R @ x_head + t``, or None."""
         f = self._check_frame(segment, frame)
@@ -436,8 +482,8 @@ class Capture:
     def validate(self, check_images: bool = False) -> list[str]:
         """Problems found, one line each (empty list: none). Without ``check_images`` only
         presence is checked; with it every image, mask, background, texture, tracked mesh
-        (faces and uvs included, against :meth:`mesh_topology`) and head pose is read (slow on
-        a full capture)."""
+        (faces and uvs included, against :meth:`mesh_topology`), head pose and the parts
+        file (:meth:`parts`) is read (slow on a full capture)."""
         problems = list(self._extra_problems())
         for seg, frames in self.segments.items():
             for cam in self.cameras:
@@ -489,6 +535,7 @@ class Capture:
             p = self.texture_path(seg, f)
             if self.has_file(p):
                 attempt(read_image, p)
+        attempt(self.parts)
         for cam, camera in self.cameras.items():
             p = self.background_path(cam)
             if self.has_file(p):

@@ -9,6 +9,7 @@ Layout under the capture root (frames are 6-digit zero-padded, e.g. ``000102``):
     backgrounds/<cam>.png                         optional background plates
     tracked_mesh/<segment>/<frame>.obj            HEAD-LOCAL vertices, shared topology
     tracked_mesh/<segment>/<frame>_transform.txt  head pose [R | t], 3x4, x_world = R x_head + t
+    tracked_mesh/parts.json                       optional named parts: {name: [vertex, ...]}
     unwrapped_uv_1024/<segment>/average/<frame>.png  view-averaged UV texture
     manifest.json                                 optional metadata
 
@@ -44,6 +45,7 @@ from pica_mi.io import atomic_write_text
 
 KRT_NAME = "KRT"
 MANIFEST_NAME = "manifest.json"
+PARTS_NAME = "parts.json"
 _KRT_ROWS = (("K row 1", 3), ("K row 2", 3), ("K row 3", 3), ("distortion", 5),
              ("[R|t] row 1", 4), ("[R|t] row 2", 4), ("[R|t] row 3", 4))
 
@@ -486,6 +488,9 @@ class MultifaceCapture(Capture):
 
     def texture_path(self, segment, frame):
         return self.root / "unwrapped_uv_1024" / segment / "average" / f"{frame_id(frame)}.png"
+
+    def parts_path(self):
+        return self.root / "tracked_mesh" / PARTS_NAME
 
     def _parse_mesh_vertices(self, path):
         return read_obj(path, vertices_only=True)["vertices"]

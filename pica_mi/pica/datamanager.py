@@ -2,7 +2,6 @@
 mesh), per-view targets (image, mask, camera), and the split of cameras and segments."""
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass
 
 import numpy as np
@@ -65,8 +64,7 @@ class PiCADataManager:
         self._frames: dict[tuple[str, str], FrameInputs] = {}
         self._views: dict[tuple[str, str, str], View] = {}
         self._backgrounds: dict[str, torch.Tensor] = {}
-        parts_file = capture.root / "tracked_mesh" / "parts.json"
-        self.parts = json.loads(parts_file.read_text()) if parts_file.exists() else {}
+        self.parts = capture.parts()  # validated: CaptureError naming parts.json and the part
         self.neutral = self._neutral_mesh()
 
     # ------------------------------------------------------------------ frames
