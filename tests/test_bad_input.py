@@ -622,17 +622,67 @@ def test_bad_head_npz(head_npz, tmp_path, capsys, case, variant_name):
     assert not out.exists()
 
 
-def test_bad_ict_npz(tmp_path, capsys):
-    from pica_mi.head import load_ict_npz
-
-    bad = tmp_path / "ict_facekit.npz"
+def _ict_not_a_zip(tmp, ict):
+    bad = tmp / "ict_facekit.npz"
     bad.write_bytes(b"PK\x03\x04 and then nothing")
-    with pytest.raises(ValueError, match="truncated or corrupt npz"):
-        load_ict_npz(bad)
-    out = tmp_path / "head.npz"
-    assert_cli_error(cli(capsys, "assets", "import-ict", bad, "--out", out), bad,
-                     "truncated or corrupt npz")
-    assert not out.exists()
+    return bad, [], bad, "truncated or corrupt npz"
+
+
+def _ict_truncated_gz(name):
+    def make(tmp, ict):
+        src = tmp / "FaceXModel"
+        src.mkdir()
+        for n in ("generic_neutral_mesh.obj.gz", "jawOpen.obj.gz"):
+            data = (ict / n).read_bytes()
+            (src / n).write_bytes(data[:len(data) // 2] if n == name else data)
+        return src, [], src / name, "truncated gzip file"
+    return make
+
+
+def _ict_npz_rows(tmp, ict):
+    with np.load(ict / "ict_facekit.npz") as d:
+        data = {k: d[k] for k in d.files}
+    data["vertices"] = data["vertices"][:100]
+    bad = tmp / "ict_facekit.npz"
+    np.savez(bad, **data)
+    return bad, [], bad, "out of range for 100 vertices"
+
+
+ICT_CASES = {
+    "npz not a zip": _ict_not_a_zip,
+    "truncated neutral .obj.gz": _ict_truncated_gz("generic_neutral_mesh.obj.gz"),
+    "truncated blendshape .obj.gz": _ict_truncated_gz("jawOpen.obj.gz"),
+    "npz vertices with 100 rows": _ict_npz_rows,
+    "--coarse -5": lambda tmp, ict: (ict / "ict_facekit.npz", ["--coarse", "-5"], "--coarse",
+                                     "--coarse must be 0 (no coarse mesh) or a vertex count "
+                                     ">= 4, got -5"),
+    "--coarse above the vertex count": lambda tmp, ict: (
+        ict / "ict_facekit.npz", ["--coarse", "99999"], ict / "ict_facekit.npz",
+        "cannot build a --coarse 99999 mesh (target_vertices=99999 is not below"),
+}
+
+
+@pytest.mark.parametrize("case", ICT_CASES, ids=list(ICT_CASES))
+def test_bad_ict_import(tmp_path, capsys, case, ict_dir):
+    """import-ict: one error line naming the file (the reader raises ValueError naming it),
+    and an existing --out (and its _coarse.npz) is left as it was, nothing else written."""
+    from pica_mi.head import import_ict_folder, load_ict_npz
+
+    src, extra, where, problem = ICT_CASES[case](tmp_path, ict_dir)
+    if not extra:
+        with pytest.raises(ValueError) as exc:
+            (load_ict_npz if src.suffix == ".npz" else import_ict_folder)(src)
+        assert str(exc.value).startswith(f"{where}: ") and problem in str(exc.value)
+    outdir = tmp_path / "out"
+    outdir.mkdir()
+    (outdir / "head.npz").write_bytes(b"an earlier head")
+    before = snapshot(outdir)
+    assert_cli_error(cli(capsys, "assets", "import-ict", src, "--out", outdir / "head.npz",
+                         *extra), where, problem)
+    assert snapshot(outdir) == before
+    assert_cli_error(cli(capsys, "assets", "import-ict", src, "--out", tmp_path / "new.npz",
+                         *extra), where, problem)
+    assert not (tmp_path / "new.npz").exists() and not (tmp_path / "new_coarse.npz").exists()
 
 
 # ---------------------------------------------------------------------------- run folders

@@ -43,19 +43,27 @@ def run_import_ict(args) -> int:
     from pica_mi.head import coarse_mesh, import_ict_folder, load_ict_npz
 
     src = Path(args.path)
+    out = Path(args.out)
+    if args.coarse != 0 and args.coarse < 4:
+        raise ValueError(f"--coarse must be 0 (no coarse mesh) or a vertex count >= 4, got "
+                         f"{args.coarse}")
     if not src.exists():
         raise FileNotFoundError(f"{src}: no such file or folder")
     if src.is_file() and src.suffix == ".npz":
         head = load_ict_npz(src)
     else:
         head = import_ict_folder(src)
-    out = Path(args.out)
-    out.parent.mkdir(parents=True, exist_ok=True)
+    coarse = None
+    if args.coarse:  # built before anything is written: a failure leaves no output
+        try:
+            coarse, _ = coarse_mesh(head, target_vertices=args.coarse)
+        except ValueError as exc:
+            raise ValueError(f"{src}: cannot build a --coarse {args.coarse} mesh ({exc})"
+                             ) from None
     head.save_npz(out)
     print(f"wrote {out}: {len(head.vertices)} vertices, {len(head.faces)} faces, "
           f"{len(head.expression_names)} expressions, {len(head.identity_names)} identity modes")
-    if args.coarse:
-        coarse, _ = coarse_mesh(head, target_vertices=args.coarse)
+    if coarse is not None:
         cpath = out.with_name(out.stem + "_coarse.npz")
         coarse.save_npz(cpath)
         print(f"wrote {cpath}: {len(coarse.vertices)} vertices")

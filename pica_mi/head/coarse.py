@@ -193,6 +193,9 @@ def coarse_mesh(head: HeadModel, target_vertices: int = 3000,
     faces whose vertices all lie in them are kept. Returns the coarse :class:`HeadModel` (same
     blendshape names, parts and landmark names) and the :class:`CoarseMapping`.
     """
+    if (not isinstance(target_vertices, (int, np.integer)) or isinstance(target_vertices, bool)
+            or target_vertices < 4):
+        raise ValueError(f"target_vertices must be an integer >= 4, got {target_vertices!r}")
     if parts == "auto":
         parts = default_tracking_parts(head)
     elif isinstance(parts, str):

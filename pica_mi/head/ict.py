@@ -297,8 +297,12 @@ def _to_mm(deltas_cm: np.ndarray) -> np.ndarray:
 
 def _read_json(path: Path) -> dict | None:
     if path.is_file():
-        with open(path) as fh:
-            return json.load(fh)
+        try:
+            with open(path, encoding="utf-8") as fh:
+                data = json.load(fh)
+        except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+            raise ValueError(f"{path}: not valid JSON ({first_line(exc)})") from None
+        return data if isinstance(data, dict) else None
     return None
 
 
@@ -332,6 +336,7 @@ def load_ict_npz(path_or_dir: str | Path, landmarks: str = "auto",
         except NPZ_READ_ERRORS as exc:
             raise ValueError(f"{path}: cannot read the ICT-FaceKit npz ({first_line(exc)})"
                              ) from None
+    _check_ict_arrays(path, arrays)
     nv = arrays["vertices"].shape[0]
     if "part_names" in arrays and "part_vertex_ranges" in arrays:
         parts = {str(n): np.arange(a, b) for n, (a, b)
@@ -340,10 +345,70 @@ def load_ict_npz(path_or_dir: str | Path, landmarks: str = "auto",
         parts = _ict_parts(nv)
     info = _read_json(Path(vertex_indices) if vertex_indices else
                       path.parent / "vertex_indices.json")
-    return _build("ict", arrays["vertices"], arrays["faces"].astype(np.int32), arrays["uvs"],
-                  arrays["face_uvs"].astype(np.int32), [str(n) for n in arrays["identity_names"]],
-                  arrays["identity_deltas"], [str(n) for n in arrays["expression_names"]],
-                  arrays["expression_deltas"], parts, info, landmarks)
+    return _named(path, lambda: _build(
+        "ict", arrays["vertices"], arrays["faces"].astype(np.int32), arrays["uvs"],
+        arrays["face_uvs"].astype(np.int32), [str(n) for n in arrays["identity_names"]],
+        arrays["identity_deltas"], [str(n) for n in arrays["expression_names"]],
+        arrays["expression_deltas"], parts, info, landmarks))
+
+
+def _named(path: Path, build):
+    """``build()``, its ValueError / IndexError / KeyError as one ValueError naming ``path``."""
+    try:
+        return build()
+    except (ValueError, IndexError, KeyError) as exc:
+        msg = str(exc.args[0]) if isinstance(exc, KeyError) and exc.args else str(exc)
+        if isinstance(exc, ValueError) and msg.startswith(f"{path}"):
+            raise
+        raise ValueError(f"{path}: {msg if isinstance(exc, ValueError) else first_line(exc)}"
+                         ) from None
+
+
+def _check_ict_arrays(path: Path, a: dict[str, np.ndarray]) -> None:
+    """Shapes and index ranges of the arrays of an ICT-FaceKit npz; ValueError naming
+    ``path`` and the key."""
+    def fail(problem):
+        raise ValueError(f"{path}: {problem}")
+
+    def numeric(key):
+        if a[key].dtype.kind not in "iuf":
+            fail(f"{key} must be numeric, got dtype {a[key].dtype}")
+
+    def indices(key, count, what):
+        numeric(key)
+        x = a[key]
+        if x.ndim != 2 or x.shape[1] != 3:
+            fail(f"{key} must be (F, 3), got shape {x.shape}")
+        if x.size and (x.min() < 0 or x.max() >= count):
+            fail(f"{key} index {int(x.max() if x.max() >= count else x.min())} out of range for "
+                 f"{count} {what}")
+
+    numeric("vertices")
+    v = a["vertices"]
+    if v.ndim != 2 or v.shape[1] != 3 or v.shape[0] == 0:
+        fail(f"vertices must be (V, 3) with V > 0, got shape {v.shape}")
+    nv = v.shape[0]
+    numeric("uvs")
+    if a["uvs"].ndim != 2 or a["uvs"].shape[1] != 2:
+        fail(f"uvs must be (T, 2), got shape {a['uvs'].shape}")
+    indices("faces", nv, "vertices")
+    indices("face_uvs", len(a["uvs"]), "uvs")
+    if a["face_uvs"].shape != a["faces"].shape:
+        fail(f"face_uvs shape {a['face_uvs'].shape} differs from faces {a['faces'].shape}")
+    for kind in ("expression", "identity"):
+        names, deltas = a[f"{kind}_names"], a[f"{kind}_deltas"]
+        numeric(f"{kind}_deltas")
+        if names.ndim != 1 or deltas.shape != (len(names), nv, 3):
+            fail(f"{kind}_deltas must be ({len(names)}, {nv}, 3) for {len(names)} "
+                 f"{kind}_names and {nv} vertices, got shape {deltas.shape}")
+    if "part_vertex_ranges" in a and "part_names" in a:
+        numeric("part_vertex_ranges")
+        r = a["part_vertex_ranges"]
+        if r.ndim != 2 or r.shape != (len(a["part_names"]), 2):
+            fail(f"part_vertex_ranges must be ({len(a['part_names'])}, 2), got shape {r.shape}")
+        for name, (lo, hi) in zip(a["part_names"], r.tolist()):
+            if not 0 <= lo <= hi <= nv:
+                fail(f"part {str(name)!r} vertex range [{lo}, {hi}) is not within [0, {nv})")
 
 
 def _obj_stem(p: Path) -> str | None:
@@ -371,14 +436,17 @@ def import_ict_folder(folder: str | Path, landmarks: str = "auto") -> HeadModel:
             objs[stem] = p
     if _NEUTRAL_STEM not in objs:
         raise FileNotFoundError(f"{folder} has no {_NEUTRAL_STEM}.obj(.gz)")
-    neutral = read_obj(objs.pop(_NEUTRAL_STEM))
+    neutral_path = objs.pop(_NEUTRAL_STEM)
+    neutral = read_obj(neutral_path)
     nv = len(neutral.vertices)
+    if nv == 0:
+        raise ValueError(f"{neutral_path}: no vertices")
     id_names, id_d, ex_names, ex_d = [], [], [], []
     for stem, p in objs.items():
         bv = read_obj_vertices(p)
         if len(bv) != nv:
-            raise ValueError(f"blendshape {p.name} has {len(bv)} vertices but "
-                             f"{_NEUTRAL_STEM} has {nv}")
+            raise ValueError(f"{p}: blendshape {p.name} has {len(bv)} vertices but "
+                             f"{neutral_path.name} has {nv}")
         delta = (bv - neutral.vertices).astype(np.float32)
         if stem.lower().startswith("identity"):
             id_names.append(stem)
@@ -387,8 +455,9 @@ def import_ict_folder(folder: str | Path, landmarks: str = "auto") -> HeadModel:
             ex_names.append(stem)
             ex_d.append(delta)
     if (neutral.face_uvs < 0).any():
-        raise ValueError(f"{_NEUTRAL_STEM}: some faces have no texture coordinates")
+        raise ValueError(f"{neutral_path}: some faces have no texture coordinates")
     stack = lambda ds: np.stack(ds) if ds else np.zeros((0, nv, 3), np.float32)  # noqa: E731
-    return _build("ict", neutral.vertices, neutral.faces, neutral.uvs, neutral.face_uvs,
-                  id_names, stack(id_d), ex_names, stack(ex_d), _ict_parts(nv),
-                  _read_json(folder / "vertex_indices.json"), landmarks)
+    return _named(folder, lambda: _build(
+        "ict", neutral.vertices, neutral.faces, neutral.uvs, neutral.face_uvs, id_names,
+        stack(id_d), ex_names, stack(ex_d), _ict_parts(nv),
+        _read_json(folder / "vertex_indices.json"), landmarks))

@@ -8,6 +8,7 @@ negative (relative) indices are resolved. Normals, groups and materials are igno
 from __future__ import annotations
 
 import gzip
+import zlib
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -34,24 +35,40 @@ class ObjMesh:
 
 
 def _read_text(path: str | Path) -> str:
+    """The text of an OBJ (gunzipped for ``.gz``); FileNotFoundError / ValueError naming the
+    file when it is missing, unreadable, a truncated or corrupt gzip stream."""
     path = Path(path)
     opener = gzip.open if path.name.endswith(".gz") else open
-    with opener(path, "rb") as fh:
-        return fh.read().decode("utf-8", errors="replace")
+    try:
+        with opener(path, "rb") as fh:
+            return fh.read().decode("utf-8", errors="replace")
+    except FileNotFoundError:
+        raise FileNotFoundError(f"{path}: file not found") from None
+    except EOFError:
+        raise ValueError(f"{path}: truncated gzip file (compressed stream ends early)"
+                         ) from None
+    except (OSError, zlib.error) as exc:  # gzip.BadGzipFile is an OSError
+        raise ValueError(f"{path}: cannot read OBJ ({type(exc).__name__}: {exc})") from None
 
 
 def _floats(lines: list[str], skip: int, ncols: int, path) -> np.ndarray:
     if not lines:
         return np.zeros((0, ncols), np.float64)
-    flat = np.array(" ".join(line[skip:] for line in lines).split(), dtype=np.float64)
-    if flat.size == len(lines) * ncols:
-        return flat.reshape(-1, ncols)
-    # Some lines carry extra values (vertex colours, w, 3-component vt): keep the first ncols.
-    rows = [line[skip:].split() for line in lines]
-    if any(len(r) < ncols for r in rows):
-        kind = lines[0][:skip].strip()
-        raise ValueError(f"{path}: a '{kind}' line has fewer than {ncols} values")
-    return np.array([r[:ncols] for r in rows], dtype=np.float64)
+    kind = lines[0][:skip].strip()
+    try:
+        flat = np.array(" ".join(line[skip:] for line in lines).split(), dtype=np.float64)
+        if flat.size == len(lines) * ncols:
+            return flat.reshape(-1, ncols)
+        # Some lines carry extra values (vertex colours, w, 3-component vt): keep the first
+        # ncols.
+        rows = [line[skip:].split() for line in lines]
+        if any(len(r) < ncols for r in rows):
+            raise ValueError(f"{path}: a '{kind}' line has fewer than {ncols} values")
+        return np.array([r[:ncols] for r in rows], dtype=np.float64)
+    except ValueError as exc:
+        if str(exc).startswith(f"{path}: "):
+            raise
+        raise ValueError(f"{path}: non-numeric value in a '{kind}' line") from None
 
 
 def read_obj_vertices(path: str | Path) -> np.ndarray:
@@ -102,7 +119,8 @@ def _parse_corners(tokens: list[str]) -> np.ndarray:
 
 
 def read_obj(path: str | Path) -> ObjMesh:
-    """Read an OBJ (optionally gzip-compressed, by a ``.gz`` suffix) and fan-triangulate it."""
+    """Read an OBJ (optionally gzip-compressed, by a ``.gz`` suffix) and fan-triangulate it.
+    A missing, truncated or malformed file raises FileNotFoundError / ValueError naming it."""
     text = _read_text(path)
     lines = text.splitlines()
     kinds = np.array([2 if ln.startswith("f ") else 1 if ln.startswith("vt ") else
@@ -117,7 +135,12 @@ def read_obj(path: str | Path) -> ObjMesh:
         return ObjMesh(vertices, uvs, z, z.copy(), np.zeros(0, np.int32))
     f_tokens = [lines[i].split()[1:] for i in f_idx]
     counts = np.array([len(t) for t in f_tokens], np.int64)
-    corners = _parse_corners([t for toks in f_tokens for t in toks])
+    if counts.min() < 3:
+        raise ValueError(f"{path}: a face has fewer than 3 corners")
+    try:
+        corners = _parse_corners([t for toks in f_tokens for t in toks])
+    except ValueError:
+        raise ValueError(f"{path}: non-integer index in an 'f' line") from None
     vi, ti = corners[:, 0], corners[:, 1]
     if (vi < 0).any() or (ti < 0).any():
         # Relative indices count back from the elements defined before that face line.
