@@ -535,6 +535,21 @@ TRANSFORMS_CASES = {
     "fl_x negative": (_top("fl_x", -5.0), " frames[0]", "fx and fy must be > 0"),
     "w a bool": (_top("w", True), " frames[0]", "w must be a number, got True"),
     "w fractional": (_top("w", 16.5), " frames[0]", "w, h must be positive integers"),
+    "w 1e300": (_top("w", 1e300), " frames[0]",
+                "w, h must be positive integers <= 65536, got 1e+300, 12"),
+    "h 70000": (_top("h", 70000), " frames[0]", "w, h must be positive integers <= 65536"),
+    "fl_x 1e300": (_top("fl_x", 1e300), " frames[0]", "fl_x, fl_y must be <= 1e+07 pixels"),
+    "camera_angle_x 0": (lambda d: {**{k: v for k, v in d.items() if k != "fl_x"},
+                                    "camera_angle_x": 0}, " frames[0]",
+                         "camera_angle_x must be in (0, pi) radians, got 0"),
+    "file_path with ..": (_frame0("file_path", "../elsewhere/400000.png"),
+                          " frames[0] (../elsewhere/400000.png)",
+                          "file_path '../elsewhere/400000.png' is outside the capture folder"),
+    "file_path absolute": (_frame0("file_path", "/etc/hostname"), " frames[0] (/etc/hostname)",
+                           "file_path '/etc/hostname' is outside the capture folder"),
+    "mask_path with ..": (lambda d: {**d, "frames": [d["frames"][0]] + [
+                              {**d["frames"][1], "mask_path": "masks/../../m.png"}]},
+                          " frames[1]", "mask_path 'masks/../../m.png' is outside the capture"),
     "fisheye model": (_top("camera_model", "OPENCV_FISHEYE"), " frames[0]",
                       "camera_model 'OPENCV_FISHEYE' not supported"),
     "duplicate image stem": (lambda d: {**d, "frames": d["frames"] + d["frames"][:1]},
@@ -553,6 +568,36 @@ def test_bad_transforms_json(transforms, capsys, case):
         Capture.open(transforms)
     assert str(exc.value).startswith(f"{transforms}{where}") and problem in str(exc.value)
     assert_cli_error(cli(capsys, "info", transforms.parent), f"{transforms}{where}", problem)
+
+
+def test_transforms_json_outside_paths_opt_in(transforms, tmp_path, capsys):
+    """Paths out of the capture folder open with allow_outside_paths=True (Capture.open and
+    the TransformsJsonCapture constructor); an absolute path inside the folder is fine by
+    default; Capture.open takes the keyword for every format."""
+    from pica_mi.capture import TransformsJsonCapture
+
+    data = json.loads(transforms.read_text())
+    outside = tmp_path / "elsewhere"
+    outside.mkdir()
+    shutil.copy(transforms.parent / data["frames"][0]["file_path"], outside / "400000.png")
+    data["frames"][0]["file_path"] = "../elsewhere/400000.png"
+    data["frames"][1]["file_path"] = str(transforms.parent / data["frames"][1]["file_path"])
+    transforms.write_text(json.dumps(data))
+    with pytest.raises(CaptureError, match="is outside the capture folder"):
+        Capture.open(transforms.parent)
+    for c in (Capture.open(transforms.parent, allow_outside_paths=True),
+              TransformsJsonCapture(transforms, allow_outside_paths=True)):
+        assert c.image_path("default", "000000", "400000") == (
+            transforms.parent / "../elsewhere/400000.png")
+        assert c.image("default", "000000", "400000").shape == (H, W, 3)
+    del data["frames"][0]
+    transforms.write_text(json.dumps(data))
+    assert Capture.open(transforms).camera_ids == ["400001", "400002"]
+
+
+def test_capture_open_takes_allow_outside_paths_for_every_format(cap):
+    c = Capture.open(cap, allow_outside_paths=True)
+    assert c.format == "multiface"
 
 
 def test_transforms_json_missing_image(transforms, capsys):

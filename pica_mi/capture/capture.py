@@ -23,6 +23,7 @@ see :mod:`pica_mi.capture.multiface`) and nerfstudio / instant-ngp ``transforms.
 """
 from __future__ import annotations
 
+import inspect
 import json
 import os
 import threading
@@ -59,7 +60,8 @@ class CaptureFormat:
     """A capture layout :meth:`Capture.open` can detect.
 
     ``detect(path)`` says whether ``path`` (an existing file or folder) is of this format;
-    ``cls.from_path(path, cache_size)`` opens it. ``file_hint`` names the file the format is
+    ``cls.from_path(path, cache_size, *, allow_outside_paths=False)`` opens it (the keyword
+    may be left out of a format's signature). ``file_hint`` names the file the format is
     opened from (e.g. ``"a KRT file"``) and ``folder_hint`` what a folder of the format holds
     (e.g. ``"a Multiface capture (no KRT file)"``), for the errors of :meth:`Capture.open`."""
 
@@ -102,6 +104,21 @@ def _detect(path: Path) -> CaptureFormat | None:
         if fmt.detect(path):
             return fmt
     return None
+
+
+def _open_format(fmt: CaptureFormat, path: Path, cache_size: int,
+                 allow_outside_paths: bool) -> "Capture":
+    """``fmt.cls.from_path``, with ``allow_outside_paths`` where it takes that keyword (a
+    format registered with the older ``from_path(path, cache_size)`` gets it left out)."""
+    kwargs: dict = {"cache_size": cache_size}
+    try:
+        params = inspect.signature(fmt.cls.from_path).parameters
+    except (TypeError, ValueError):  # pragma: no cover - builtins without a signature
+        params = {}
+    if ("allow_outside_paths" in params
+            or any(p.kind is p.VAR_KEYWORD for p in params.values())):
+        kwargs["allow_outside_paths"] = bool(allow_outside_paths)
+    return fmt.cls.from_path(path, **kwargs)
 
 
 def _either(hints: list[str]) -> str:
@@ -148,30 +165,38 @@ class Capture:
         self._frame_sets = {s: set(f) for s, f in self.segments.items()}
 
     @classmethod
-    def open(cls, path: str | os.PathLike, cache_size: int = 8) -> "Capture":
+    def open(cls, path: str | os.PathLike, cache_size: int = 8, *,
+             allow_outside_paths: bool = False) -> "Capture":
         """Open a capture folder (or its ``KRT`` / ``*.json`` file), detecting the layout
         among the registered formats (:func:`register_format`), in registration order:
         Multiface where a ``KRT`` file exists, ``transforms.json`` otherwise. Raises
-        CaptureError for none of them, or for an empty capture (no cameras or no frames)."""
+        CaptureError for none of them, or for an empty capture (no cameras or no frames).
+
+        ``allow_outside_paths``: let a format whose files name other files (transforms.json's
+        ``file_path``) refer to files outside the capture folder; refused by default. It is
+        passed to formats whose ``from_path`` takes it (Multiface ignores it: its layout is
+        fixed)."""
         p = Path(path)
         if p.is_file():
             fmt = _detect(p)
             if fmt is not None:
-                return fmt.cls.from_path(p, cache_size=cache_size)
+                return _open_format(fmt, p, cache_size, allow_outside_paths)
             hints = ["a folder"] + [f.file_hint for f in _FORMATS.values()]
             raise CaptureError(p, f"not a capture: expected {_either(hints)}")
         if not p.exists():
             raise CaptureError(p, "capture path does not exist")
         fmt = _detect(p)
         if fmt is not None:
-            return fmt.cls.from_path(p, cache_size=cache_size)
+            return _open_format(fmt, p, cache_size, allow_outside_paths)
         hints = [f.folder_hint for f in _FORMATS.values()]
         raise CaptureError(p, _neither(hints))
 
     @classmethod
-    def from_path(cls, path: Path, cache_size: int = 8) -> "Capture":
+    def from_path(cls, path: Path, cache_size: int = 8, *, allow_outside_paths: bool = False
+                  ) -> "Capture":
         """Open ``path``, which the format's ``detect`` function accepted (a folder, or a
-        file of the format). Each registered subclass implements it."""
+        file of the format). Each registered subclass implements it; ``allow_outside_paths``
+        is optional (see :meth:`open`)."""
         raise NotImplementedError(f"{cls.__name__} cannot be opened from a path")
 
     def __repr__(self) -> str:

@@ -368,8 +368,10 @@ class MultifaceCapture(Capture):
     format = "multiface"
 
     @classmethod
-    def from_path(cls, path: Path, cache_size: int = 8) -> "MultifaceCapture":
-        """Open the capture folder ``path`` or the folder of the ``KRT`` file ``path``."""
+    def from_path(cls, path: Path, cache_size: int = 8, *, allow_outside_paths: bool = False
+                  ) -> "MultifaceCapture":
+        """Open the capture folder ``path`` or the folder of the ``KRT`` file ``path``
+        (``allow_outside_paths`` is ignored: every file lies inside the layout)."""
         path = Path(path)
         return cls(path.parent if path.is_file() else path, cache_size=cache_size)
 

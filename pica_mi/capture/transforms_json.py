@@ -6,7 +6,10 @@ per frame (a frame's own keys win, as in nerfstudio); instant-ngp's ``camera_ang
 ``camera_angle_y``) stand in for missing focal lengths; ``frames`` is a list of
 ``{file_path, transform_matrix, mask_path?}``. ``transform_matrix`` is camera-to-world in the
 OpenGL convention (x right, y up, looking along -z). Paths are relative to the json's folder;
-a ``file_path`` without extension (NeRF-synthetic style) gets ``.png``.
+a ``file_path`` without extension (NeRF-synthetic style) gets ``.png``. Paths that leave that
+folder (absolute paths elsewhere, ``..``; checked lexically) are refused unless
+``allow_outside_paths=True`` (``Capture.open(path, allow_outside_paths=True)``). Image sizes
+must be integers in [1, 65536], focal lengths finite and in (0, 1e7], angles in (0, pi).
 
 Conventions decided here (conversions in :mod:`pica_mi.capture.conventions`):
 
@@ -42,6 +45,18 @@ SEGMENT = "default"
 FRAME = "000000"
 _INTRINSIC_KEYS = ("fl_x", "fl_y", "cx", "cy", "w", "h", "k1", "k2", "p1", "p2", "k3")
 _SUPPORTED_MODELS = (None, "OPENCV", "PINHOLE", "SIMPLE_PINHOLE")
+#: Largest image width / height accepted from a transforms.json.
+MAX_SIZE = 65536
+#: Largest focal length (pixels) accepted from a transforms.json.
+MAX_FOCAL = 1e7
+
+
+def _inside(base: Path, p: Path) -> bool:
+    """Whether ``p`` lies in the folder ``base``, lexically (``..`` collapsed, symbolic links
+    not followed)."""
+    b = os.path.normpath(os.path.abspath(base))
+    q = os.path.normpath(os.path.abspath(p))
+    return os.path.commonpath([b, q]) == b
 
 
 def _resolve(base: Path, rel: str) -> Path:
@@ -85,20 +100,31 @@ def camera_from_frame(cam_id: str, frame: dict, defaults: dict, image: Path | No
             raise CaptureError(where, "no w / h and no image to read the size from")
         w, h = image_size(image)
     w, h = _number(w, "w", where), _number(h, "h", where)
-    if w != int(w) or h != int(h) or w <= 0 or h <= 0:
-        raise CaptureError(where, f"w, h must be positive integers, got {w}, {h}")
+    if w != int(w) or h != int(h) or not (0 < w <= MAX_SIZE and 0 < h <= MAX_SIZE):
+        raise CaptureError(where, f"w, h must be positive integers <= {MAX_SIZE}, got {w:g}, "
+                                  f"{h:g}")
+
+    def angle(key):
+        a = _number(get(key), key, where)
+        if not 0 < a < math.pi:
+            raise CaptureError(where, f"{key} must be in (0, pi) radians, got {a:g}")
+        return a
+
     fl_x, fl_y = get("fl_x"), get("fl_y")
     if fl_x is None:
-        angle = get("camera_angle_x")
-        if angle is None:
+        if get("camera_angle_x") is None:
             raise CaptureError(where, "needs fl_x or camera_angle_x")
-        fl_x = 0.5 * w / math.tan(0.5 * _number(angle, "camera_angle_x", where))
+        fl_x = 0.5 * w / math.tan(0.5 * angle("camera_angle_x"))
     fl_x = _number(fl_x, "fl_x", where)
     if fl_y is None:
-        angle_y = get("camera_angle_y")
-        fl_y = fl_x if angle_y is None else 0.5 * h / math.tan(
-            0.5 * _number(angle_y, "camera_angle_y", where))
+        fl_y = fl_x if get("camera_angle_y") is None else 0.5 * h / math.tan(
+            0.5 * angle("camera_angle_y"))
     fl_y = _number(fl_y, "fl_y", where)
+    if fl_x <= 0 or fl_y <= 0:
+        raise CaptureError(where, f"fx and fy must be > 0, got fl_x {fl_x:g}, fl_y {fl_y:g}")
+    if fl_x > MAX_FOCAL or fl_y > MAX_FOCAL:
+        raise CaptureError(where, f"fl_x, fl_y must be <= {MAX_FOCAL:g} pixels, got "
+                                  f"{fl_x:g}, {fl_y:g}")
     cx_c = _number(get("cx") if get("cx") is not None else w / 2, "cx", where)
     cy_c = _number(get("cy") if get("cy") is not None else h / 2, "cy", where)
     cx, cy = principal_point_corner_to_opencv(cx_c, cy_c)
@@ -134,12 +160,18 @@ class TransformsJsonCapture(Capture):
     format = "transforms_json"
 
     @classmethod
-    def from_path(cls, path: Path, cache_size: int = 8) -> "TransformsJsonCapture":
+    def from_path(cls, path: Path, cache_size: int = 8, *, allow_outside_paths: bool = False
+                  ) -> "TransformsJsonCapture":
         """Open the json file ``path``, or ``transforms.json`` in the folder ``path``."""
         path = Path(path)
-        return cls(path if path.is_file() else path / "transforms.json", cache_size=cache_size)
+        return cls(path if path.is_file() else path / "transforms.json", cache_size=cache_size,
+                   allow_outside_paths=allow_outside_paths)
 
-    def __init__(self, json_path: str | os.PathLike, cache_size: int = 8):
+    def __init__(self, json_path: str | os.PathLike, cache_size: int = 8, *,
+                 allow_outside_paths: bool = False):
+        """``allow_outside_paths``: accept ``file_path`` / ``mask_path`` entries that leave
+        the json's folder (absolute paths elsewhere, ``..``); by default they raise
+        CaptureError naming the json and the frame."""
         json_path = Path(json_path)
         if json_path.is_dir():
             json_path = json_path / "transforms.json"
@@ -163,6 +195,13 @@ class TransformsJsonCapture(Capture):
             if not isinstance(fr, dict) or not isinstance(fr.get("file_path"), str):
                 raise CaptureError(f"{json_path} frames[{i}]", "frame needs a 'file_path' string")
             where = f"{json_path} frames[{i}] ({fr['file_path']})"
+            for key in ("file_path", "mask_path"):
+                rel = fr.get(key)
+                if (isinstance(rel, str) and not allow_outside_paths
+                        and not _inside(base, base / rel)):
+                    raise CaptureError(where, f"{key} {rel!r} is outside the capture folder "
+                                              f"{base} (allow it with allow_outside_paths=True"
+                                              f", on the command line --allow-outside-paths)")
             image = _resolve(base, fr["file_path"])
             cam_id = image.stem
             if cam_id in cameras:

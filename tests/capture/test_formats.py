@@ -53,6 +53,9 @@ def test_a_registered_format_is_picked_by_open(tmp_path, toy_format):
     assert cap.camera_ids == ["c0"] and list(cap.frames()) == [("default", "000000")]
     cap = Capture.open(tmp_path / "toy.txt")
     assert type(cap) is _ToyCapture and cap.root == tmp_path
+    # allow_outside_paths is taken for every format, left out for a from_path without it
+    cap = Capture.open(tmp_path, allow_outside_paths=True)
+    assert type(cap) is _ToyCapture
     # The new format shows in the errors too.
     empty = tmp_path / "empty"
     empty.mkdir()
