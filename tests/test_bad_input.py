@@ -247,6 +247,24 @@ def _exr_truncated(p):
     p.unlink()
 
 
+def png_bomb(path: Path, width=20000, height=20000, bits=16) -> Path:
+    """A small PNG whose IHDR declares ``width`` x ``height`` RGB pixels (a decompression
+    bomb's header) followed by a short IDAT and IEND: valid chunk structure and CRCs."""
+    import struct
+    import zlib
+
+    def chunk(ctype: bytes, body: bytes) -> bytes:
+        return (struct.pack(">I", len(body)) + ctype + body
+                + struct.pack(">I", zlib.crc32(ctype + body) & 0xFFFFFFFF))
+
+    path.write_bytes(b"\x89PNG\r\n\x1a\n"
+                     + chunk(b"IHDR", struct.pack(">IIBBBBB", width, height, bits, 2, 0, 0, 0))
+                     + chunk(b"IDAT", zlib.compress(b"\0" * 4096)) + chunk(b"IEND", b""))
+    return path
+
+
+BOMB = "declares 20000 x 20000 pixels, above the limit of 67108864 pixels"
+
 IMAGE_CASES = {
     "missing image": (lambda p: p.unlink(), ".png", "file not found", "images missing"),
     "wrong size": (_wrong_size, ".png", "image is 7x5, expected 16x12 (WxH)", None),
@@ -257,6 +275,8 @@ IMAGE_CASES = {
     "EXR with NaN/inf": (_exr([np.nan, np.inf, -np.inf]), ".exr",
                          "3 non-finite (NaN/inf) values", None),
     "truncated EXR": (_exr_truncated, ".exr", "cannot read EXR", None),
+    "16-bit PNG bomb": (png_bomb, ".png", BOMB, None),
+    "8-bit PNG bomb": (lambda p: png_bomb(p, bits=8), ".png", BOMB, None),
 }
 
 
@@ -276,6 +296,57 @@ def test_bad_image(cap, capsys, case):
     assert str(exc.value).startswith(f"{path}: {problem}")
     # presence problems show without --check, broken files with it
     assert_info_problem(cli(capsys, "info", cap, "--check"), path, info_problem or problem)
+
+
+def test_image_bomb_texture_is_refused_before_decoding(cap, capsys):
+    """A 16-bit PNG texture declaring 20000 x 20000 pixels (no expected size to catch it) is
+    refused from its header: read_image, Capture.texture and info --check, in little memory."""
+    import tracemalloc
+
+    tex = png_bomb(cap / "unwrapped_uv_1024" / "E001_neutral" / "average" / "000001.png")
+    c = Capture.open(cap)
+    tracemalloc.start()
+    try:
+        for read in (lambda: read_image(tex), lambda: c.texture("E001_neutral", "000001")):
+            with pytest.raises(CaptureError) as exc:
+                read()
+            assert str(exc.value).startswith(f"{tex}: {BOMB}")
+        _, peak = tracemalloc.get_traced_memory()
+    finally:
+        tracemalloc.stop()
+    assert peak < 50e6, peak
+    assert_info_problem(cli(capsys, "info", cap, "--check"), tex, BOMB)
+
+
+@pytest.mark.parametrize("ext", [".png", ".exr", ".jpg"])
+def test_image_pixel_limit_from_the_environment(tmp_path, monkeypatch, ext):
+    """PICA_MI_MAX_IMAGE_PIXELS lowers (or raises) the limit, for every format and bit
+    depth; a garbled value is one clear error."""
+    from PIL import Image
+
+    from pica_mi.capture import read_mask
+
+    rgb = np.full((H, W, 3), 0.5, np.float32)
+    paths = [tmp_path / f"a{ext}"]
+    if ext == ".jpg":
+        Image.fromarray(np.full((H, W, 3), 128, np.uint8)).save(paths[0])
+    else:
+        write_image(paths[0], rgb)
+    if ext == ".png":
+        paths.append(write_image(tmp_path / "b16.png", rgb, bit_depth=16))
+    monkeypatch.setenv("PICA_MI_MAX_IMAGE_PIXELS", str(W * H - 1))
+    for path in paths:
+        for read in (read_image, read_mask):
+            with pytest.raises(CaptureError) as exc:
+                read(path)
+            assert str(exc.value).startswith(
+                f"{path}: declares {W} x {H} pixels, above the limit of {W * H - 1} pixels")
+    monkeypatch.setenv("PICA_MI_MAX_IMAGE_PIXELS", str(W * H))
+    assert read_image(paths[0]).shape == (H, W, 3)
+    monkeypatch.setenv("PICA_MI_MAX_IMAGE_PIXELS", "lots")
+    with pytest.raises(CaptureError, match="PICA_MI_MAX_IMAGE_PIXELS: must be a positive "
+                                           "integer, got 'lots'"):
+        read_image(paths[0])
 
 
 def test_nan_exr_in_a_transforms_json_capture(cap, capsys, tmp_path):
@@ -316,6 +387,11 @@ MESH_CASES = {
                   ":15: face with 4 vertices is a polygon"),
     "non-numeric vertex": (lambda p: p.write_text(p.read_text().replace("v 1", "v x", 1)),
                            "read_obj", ":2: non-numeric vertex"),
+    "NaN vertex": (lambda p: p.write_text(p.read_text().replace("v 1 61 1", "v 1 nan 1")),
+                   "tracked_mesh", ":4: non-finite vertex coordinates (first at vertex 2)"),
+    "inf vertex (read_obj)": (lambda p: p.write_text(p.read_text().replace("v 61 1 1",
+                                                                           "v 61 -inf 1")),
+                              "read_obj", ":3: non-finite vertex coordinates (first at vertex 1)"),
 }
 
 
@@ -336,6 +412,49 @@ def test_bad_tracked_mesh(cap, capsys, case, variant_name):
     assert_cli_error(cli(capsys, "render", cap, "--segment", "E002_smile", "--frame", "000001",
                          "--out", out, "--formats", "png", "--quiet"), path, problem)
     assert not out.exists()
+
+
+def test_nan_in_the_topology_mesh_is_one_problem(cap, capsys):
+    """The first tracked mesh (the one the shared topology is read from) with a NaN vertex:
+    info --check lists it once, not once per frame."""
+    path = mesh(cap, "E001_neutral", "000000")
+    path.write_text(path.read_text().replace("v 0 60 0", "v 0 nan 0"))
+    with pytest.raises(CaptureError, match="non-finite vertex coordinates"):
+        Capture.open(cap).mesh_topology()
+    assert_info_problem(cli(capsys, "info", cap, "--check"), f"{path}:4",
+                        "non-finite vertex coordinates (first at vertex 2)")
+
+
+PARTS_CASES = {
+    "index out of range": ('{"hair": [0, 1, 4], "mouth": [2]}',
+                           "part 'hair': vertex index 4 (entry 2) out of range [0, 4)"),
+    "negative index": ('{"mouth": [-1]}', "part 'mouth': vertex index -1 (entry 0) out of range"),
+    "float index": ('{"mouth": [1.5]}', "part 'mouth': vertex indices must be a list of "
+                                        "integers, got '1.5'"),
+    "not a list": ('{"mouth": 3}', "part 'mouth': vertex indices must be a list of integers"),
+    "empty name": ('{"": [0]}', "part name '' must be a non-empty string"),
+    "not an object": ('[[0, 1]]', "must be a JSON object of part name -> list of vertex"),
+    "not JSON": ('{"mouth": [0,', "cannot read JSON"),
+}
+
+
+@pytest.mark.parametrize("case", PARTS_CASES, ids=list(PARTS_CASES))
+def test_bad_parts_json(cap, capsys, case):
+    text, problem = PARTS_CASES[case]
+    path = cap / "tracked_mesh" / "parts.json"
+    path.write_text(text)
+    with pytest.raises(CaptureError) as exc:
+        Capture.open(cap).parts()
+    assert str(exc.value).startswith(f"{path}: ") and problem in str(exc.value)
+    assert_info_problem(cli(capsys, "info", cap, "--check"), path, problem)
+
+
+def test_good_parts_json(cap):
+    (cap / "tracked_mesh" / "parts.json").write_text('{"hair": [0, 3], "mouth": []}')
+    parts = Capture.open(cap).parts()
+    assert sorted(parts) == ["hair", "mouth"] and parts["hair"].tolist() == [0, 3]
+    (cap / "tracked_mesh" / "parts.json").unlink()
+    assert Capture.open(cap).parts() == {}
 
 
 POSE_CASES = {
@@ -416,6 +535,21 @@ TRANSFORMS_CASES = {
     "fl_x negative": (_top("fl_x", -5.0), " frames[0]", "fx and fy must be > 0"),
     "w a bool": (_top("w", True), " frames[0]", "w must be a number, got True"),
     "w fractional": (_top("w", 16.5), " frames[0]", "w, h must be positive integers"),
+    "w 1e300": (_top("w", 1e300), " frames[0]",
+                "w, h must be positive integers <= 65536, got 1e+300, 12"),
+    "h 70000": (_top("h", 70000), " frames[0]", "w, h must be positive integers <= 65536"),
+    "fl_x 1e300": (_top("fl_x", 1e300), " frames[0]", "fl_x, fl_y must be <= 1e+07 pixels"),
+    "camera_angle_x 0": (lambda d: {**{k: v for k, v in d.items() if k != "fl_x"},
+                                    "camera_angle_x": 0}, " frames[0]",
+                         "camera_angle_x must be in (0, pi) radians, got 0"),
+    "file_path with ..": (_frame0("file_path", "../elsewhere/400000.png"),
+                          " frames[0] (../elsewhere/400000.png)",
+                          "file_path '../elsewhere/400000.png' is outside the capture folder"),
+    "file_path absolute": (_frame0("file_path", "/etc/hostname"), " frames[0] (/etc/hostname)",
+                           "file_path '/etc/hostname' is outside the capture folder"),
+    "mask_path with ..": (lambda d: {**d, "frames": [d["frames"][0]] + [
+                              {**d["frames"][1], "mask_path": "masks/../../m.png"}]},
+                          " frames[1]", "mask_path 'masks/../../m.png' is outside the capture"),
     "fisheye model": (_top("camera_model", "OPENCV_FISHEYE"), " frames[0]",
                       "camera_model 'OPENCV_FISHEYE' not supported"),
     "duplicate image stem": (lambda d: {**d, "frames": d["frames"] + d["frames"][:1]},
@@ -434,6 +568,36 @@ def test_bad_transforms_json(transforms, capsys, case):
         Capture.open(transforms)
     assert str(exc.value).startswith(f"{transforms}{where}") and problem in str(exc.value)
     assert_cli_error(cli(capsys, "info", transforms.parent), f"{transforms}{where}", problem)
+
+
+def test_transforms_json_outside_paths_opt_in(transforms, tmp_path, capsys):
+    """Paths out of the capture folder open with allow_outside_paths=True (Capture.open and
+    the TransformsJsonCapture constructor); an absolute path inside the folder is fine by
+    default; Capture.open takes the keyword for every format."""
+    from pica_mi.capture import TransformsJsonCapture
+
+    data = json.loads(transforms.read_text())
+    outside = tmp_path / "elsewhere"
+    outside.mkdir()
+    shutil.copy(transforms.parent / data["frames"][0]["file_path"], outside / "400000.png")
+    data["frames"][0]["file_path"] = "../elsewhere/400000.png"
+    data["frames"][1]["file_path"] = str(transforms.parent / data["frames"][1]["file_path"])
+    transforms.write_text(json.dumps(data))
+    with pytest.raises(CaptureError, match="is outside the capture folder"):
+        Capture.open(transforms.parent)
+    for c in (Capture.open(transforms.parent, allow_outside_paths=True),
+              TransformsJsonCapture(transforms, allow_outside_paths=True)):
+        assert c.image_path("default", "000000", "400000") == (
+            transforms.parent / "../elsewhere/400000.png")
+        assert c.image("default", "000000", "400000").shape == (H, W, 3)
+    del data["frames"][0]
+    transforms.write_text(json.dumps(data))
+    assert Capture.open(transforms).camera_ids == ["400001", "400002"]
+
+
+def test_capture_open_takes_allow_outside_paths_for_every_format(cap):
+    c = Capture.open(cap, allow_outside_paths=True)
+    assert c.format == "multiface"
 
 
 def test_transforms_json_missing_image(transforms, capsys):
@@ -503,17 +667,67 @@ def test_bad_head_npz(head_npz, tmp_path, capsys, case, variant_name):
     assert not out.exists()
 
 
-def test_bad_ict_npz(tmp_path, capsys):
-    from pica_mi.head import load_ict_npz
-
-    bad = tmp_path / "ict_facekit.npz"
+def _ict_not_a_zip(tmp, ict):
+    bad = tmp / "ict_facekit.npz"
     bad.write_bytes(b"PK\x03\x04 and then nothing")
-    with pytest.raises(ValueError, match="truncated or corrupt npz"):
-        load_ict_npz(bad)
-    out = tmp_path / "head.npz"
-    assert_cli_error(cli(capsys, "assets", "import-ict", bad, "--out", out), bad,
-                     "truncated or corrupt npz")
-    assert not out.exists()
+    return bad, [], bad, "truncated or corrupt npz"
+
+
+def _ict_truncated_gz(name):
+    def make(tmp, ict):
+        src = tmp / "FaceXModel"
+        src.mkdir()
+        for n in ("generic_neutral_mesh.obj.gz", "jawOpen.obj.gz"):
+            data = (ict / n).read_bytes()
+            (src / n).write_bytes(data[:len(data) // 2] if n == name else data)
+        return src, [], src / name, "truncated gzip file"
+    return make
+
+
+def _ict_npz_rows(tmp, ict):
+    with np.load(ict / "ict_facekit.npz") as d:
+        data = {k: d[k] for k in d.files}
+    data["vertices"] = data["vertices"][:100]
+    bad = tmp / "ict_facekit.npz"
+    np.savez(bad, **data)
+    return bad, [], bad, "out of range for 100 vertices"
+
+
+ICT_CASES = {
+    "npz not a zip": _ict_not_a_zip,
+    "truncated neutral .obj.gz": _ict_truncated_gz("generic_neutral_mesh.obj.gz"),
+    "truncated blendshape .obj.gz": _ict_truncated_gz("jawOpen.obj.gz"),
+    "npz vertices with 100 rows": _ict_npz_rows,
+    "--coarse -5": lambda tmp, ict: (ict / "ict_facekit.npz", ["--coarse", "-5"], "--coarse",
+                                     "--coarse must be 0 (no coarse mesh) or a vertex count "
+                                     ">= 4, got -5"),
+    "--coarse above the vertex count": lambda tmp, ict: (
+        ict / "ict_facekit.npz", ["--coarse", "99999"], ict / "ict_facekit.npz",
+        "cannot build a --coarse 99999 mesh (target_vertices=99999 is not below"),
+}
+
+
+@pytest.mark.parametrize("case", ICT_CASES, ids=list(ICT_CASES))
+def test_bad_ict_import(tmp_path, capsys, case, ict_dir):
+    """import-ict: one error line naming the file (the reader raises ValueError naming it),
+    and an existing --out (and its _coarse.npz) is left as it was, nothing else written."""
+    from pica_mi.head import import_ict_folder, load_ict_npz
+
+    src, extra, where, problem = ICT_CASES[case](tmp_path, ict_dir)
+    if not extra:
+        with pytest.raises(ValueError) as exc:
+            (load_ict_npz if src.suffix == ".npz" else import_ict_folder)(src)
+        assert str(exc.value).startswith(f"{where}: ") and problem in str(exc.value)
+    outdir = tmp_path / "out"
+    outdir.mkdir()
+    (outdir / "head.npz").write_bytes(b"an earlier head")
+    before = snapshot(outdir)
+    assert_cli_error(cli(capsys, "assets", "import-ict", src, "--out", outdir / "head.npz",
+                         *extra), where, problem)
+    assert snapshot(outdir) == before
+    assert_cli_error(cli(capsys, "assets", "import-ict", src, "--out", tmp_path / "new.npz",
+                         *extra), where, problem)
+    assert not (tmp_path / "new.npz").exists() and not (tmp_path / "new_coarse.npz").exists()
 
 
 # ---------------------------------------------------------------------------- run folders
@@ -667,6 +881,108 @@ def test_fit_on_a_broken_capture_writes_no_run(cap, tmp_path, capsys, variant_na
     edit_lines(cap / "KRT", lambda L: L[:12])
     assert_cli_error(cli(capsys, *base, "--capture", cap), cap / "KRT:13", "truncated block")
     assert not run.exists()
+
+
+def _fail_after(monkeypatch, module, name, calls: int):
+    """Make ``module.name`` raise OSError (a full disk) on its ``calls``-th call."""
+    real = getattr(module, name)
+    count = {"n": 0}
+
+    def flaky(*args, **kwargs):
+        count["n"] += 1
+        if count["n"] >= calls:
+            raise OSError(28, "No space left on device")
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(module, name, flaky)
+
+
+def test_failed_head_save_keeps_the_old_file(head_npz, tmp_path, monkeypatch):
+    """A HeadModel.save_npz that fails half-way (after a few arrays) leaves the old npz
+    byte-identical and no temporary file."""
+    from pica_mi.head import HeadModel
+
+    out = Path(shutil.copy(head_npz, tmp_path / "head.npz"))
+    before = out.read_bytes()
+    head = HeadModel.load_npz(out)
+    head.vertices = head.vertices * 2
+    _fail_after(monkeypatch, np.lib.format, "write_array", 4)
+    with pytest.raises(OSError, match="No space left"):
+        head.save_npz(out)
+    assert out.read_bytes() == before and not stray_files(tmp_path)
+
+
+def test_failed_head_obj_write_keeps_the_old_file(tmp_path, monkeypatch):
+    """pica_mi.head.obj.write_obj (.obj and .obj.gz) failing half-way through writing the
+    bytes (a full disk) leaves the old file byte-identical."""
+    import builtins
+
+    import pica_mi.io
+    from pica_mi.head.obj import write_obj
+
+    class HalfWriter:
+        def __init__(self, fh):
+            self.fh = fh
+
+        def write(self, data):
+            self.fh.write(data[:len(data) // 2])
+            raise OSError(28, "No space left on device")
+
+        def __enter__(self):
+            return self
+
+        def __exit__(self, *exc):
+            self.fh.close()
+
+    real_open = builtins.open
+
+    def half_open(file, mode="r", *args, **kwargs):
+        fh = real_open(file, mode, *args, **kwargs)
+        return HalfWriter(fh) if "w" in mode or "x" in mode else fh
+
+    v, f, uv, fuv = _tetra()
+    for name in ("m.obj", "m.obj.gz"):
+        out = write_obj(tmp_path / name, v, f, uv, fuv)
+        before = out.read_bytes()
+        with monkeypatch.context() as m:
+            m.setattr(pica_mi.io, "open", half_open, raising=False)
+            m.setattr(builtins, "open", half_open)
+            with pytest.raises(OSError, match="No space left"):
+                write_obj(out, v * 2, f, uv, fuv)
+        assert out.read_bytes() == before and not stray_files(tmp_path)
+
+
+def _nan_vertex(cap: Path) -> Path:
+    path = mesh(cap, "E001_neutral", "000000")
+    path.write_text(path.read_text().replace("v 0 60 0", "v 0 nan 0"))
+    return Path(f"{path}:4")
+
+
+def _bad_parts(cap: Path) -> Path:
+    path = cap / "tracked_mesh" / "parts.json"
+    path.write_text('{"hair": [0, 1, 99], "mouth": [2]}')
+    return path
+
+
+FIT_CASES = {
+    "NaN tracked-mesh vertex": (_nan_vertex, "non-finite vertex coordinates (first at vertex 2)"),
+    "parts.json index out of range": (_bad_parts, "part 'hair': vertex index 99 (entry 2) out "
+                                                  "of range [0, 4)"),
+}
+
+
+@pytest.mark.parametrize("case", FIT_CASES, ids=list(FIT_CASES))
+def test_fit_on_bad_tracked_data_writes_no_run(cap, tmp_path, capsys, case, variant_name):
+    """Tracked-mesh data that used to surface mid-fit as a traceback (FloatingPointError,
+    IndexError) is one error line before the run folder is made, and an info --check
+    problem."""
+    edit, problem = FIT_CASES[case]
+    where = edit(cap)
+    run = tmp_path / "run"
+    assert_cli_error(cli(capsys, "fit", "pica", "--capture", cap, "--out", run,
+                         "--heldout-cameras", "1", "--iters", "1", "--quiet"), where, problem)
+    assert not run.exists()
+    assert_info_problem(cli(capsys, "info", cap, "--check"), where, problem)
 
 
 def test_fit_into_a_non_empty_folder_keeps_it(cap, tmp_path, capsys, variant_name):

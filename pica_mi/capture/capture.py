@@ -23,6 +23,7 @@ see :mod:`pica_mi.capture.multiface`) and nerfstudio / instant-ngp ``transforms.
 """
 from __future__ import annotations
 
+import inspect
 import json
 import os
 import threading
@@ -59,7 +60,8 @@ class CaptureFormat:
     """A capture layout :meth:`Capture.open` can detect.
 
     ``detect(path)`` says whether ``path`` (an existing file or folder) is of this format;
-    ``cls.from_path(path, cache_size)`` opens it. ``file_hint`` names the file the format is
+    ``cls.from_path(path, cache_size, *, allow_outside_paths=False)`` opens it (the keyword
+    may be left out of a format's signature). ``file_hint`` names the file the format is
     opened from (e.g. ``"a KRT file"``) and ``folder_hint`` what a folder of the format holds
     (e.g. ``"a Multiface capture (no KRT file)"``), for the errors of :meth:`Capture.open`."""
 
@@ -102,6 +104,21 @@ def _detect(path: Path) -> CaptureFormat | None:
         if fmt.detect(path):
             return fmt
     return None
+
+
+def _open_format(fmt: CaptureFormat, path: Path, cache_size: int,
+                 allow_outside_paths: bool) -> "Capture":
+    """``fmt.cls.from_path``, with ``allow_outside_paths`` where it takes that keyword (a
+    format registered with the older ``from_path(path, cache_size)`` gets it left out)."""
+    kwargs: dict = {"cache_size": cache_size}
+    try:
+        params = inspect.signature(fmt.cls.from_path).parameters
+    except (TypeError, ValueError):  # pragma: no cover - builtins without a signature
+        params = {}
+    if ("allow_outside_paths" in params
+            or any(p.kind is p.VAR_KEYWORD for p in params.values())):
+        kwargs["allow_outside_paths"] = bool(allow_outside_paths)
+    return fmt.cls.from_path(path, **kwargs)
 
 
 def _either(hints: list[str]) -> str:
@@ -148,30 +165,38 @@ class Capture:
         self._frame_sets = {s: set(f) for s, f in self.segments.items()}
 
     @classmethod
-    def open(cls, path: str | os.PathLike, cache_size: int = 8) -> "Capture":
+    def open(cls, path: str | os.PathLike, cache_size: int = 8, *,
+             allow_outside_paths: bool = False) -> "Capture":
         """Open a capture folder (or its ``KRT`` / ``*.json`` file), detecting the layout
         among the registered formats (:func:`register_format`), in registration order:
         Multiface where a ``KRT`` file exists, ``transforms.json`` otherwise. Raises
-        CaptureError for none of them, or for an empty capture (no cameras or no frames)."""
+        CaptureError for none of them, or for an empty capture (no cameras or no frames).
+
+        ``allow_outside_paths``: let a format whose files name other files (transforms.json's
+        ``file_path``) refer to files outside the capture folder; refused by default. It is
+        passed to formats whose ``from_path`` takes it (Multiface ignores it: its layout is
+        fixed)."""
         p = Path(path)
         if p.is_file():
             fmt = _detect(p)
             if fmt is not None:
-                return fmt.cls.from_path(p, cache_size=cache_size)
+                return _open_format(fmt, p, cache_size, allow_outside_paths)
             hints = ["a folder"] + [f.file_hint for f in _FORMATS.values()]
             raise CaptureError(p, f"not a capture: expected {_either(hints)}")
         if not p.exists():
             raise CaptureError(p, "capture path does not exist")
         fmt = _detect(p)
         if fmt is not None:
-            return fmt.cls.from_path(p, cache_size=cache_size)
+            return _open_format(fmt, p, cache_size, allow_outside_paths)
         hints = [f.folder_hint for f in _FORMATS.values()]
         raise CaptureError(p, _neither(hints))
 
     @classmethod
-    def from_path(cls, path: Path, cache_size: int = 8) -> "Capture":
+    def from_path(cls, path: Path, cache_size: int = 8, *, allow_outside_paths: bool = False
+                  ) -> "Capture":
         """Open ``path``, which the format's ``detect`` function accepted (a folder, or a
-        file of the format). Each registered subclass implements it."""
+        file of the format). Each registered subclass implements it; ``allow_outside_paths``
+        is optional (see :meth:`open`)."""
         raise NotImplementedError(f"{cls.__name__} cannot be opened from a path")
 
     def __repr__(self) -> str:
@@ -196,6 +221,10 @@ class Capture:
         return None
 
     def texture_path(self, segment: str, frame: str | int) -> Path | None:
+        return None
+
+    def parts_path(self) -> Path | None:
+        """The file of named vertex parts of the tracked meshes (see :meth:`parts`)."""
         return None
 
     def _parse_mesh_vertices(self, path: Path) -> np.ndarray:
@@ -363,6 +392,48 @@ class Capture:
                                              f"{mine[k].tolist()} vs {shared[k].tolist()}")
         return verts
 
+    def parts(self) -> dict[str, np.ndarray]:
+        """Named vertex parts of the tracked meshes: part name -> (N,) int64 vertex indices,
+        from :meth:`parts_path` (Multiface: ``tracked_mesh/parts.json``, a JSON object of
+        name -> list of vertex indices); ``{}`` where the capture has none. Raises
+        CaptureError naming the file and the part for a name that is not a non-empty string,
+        indices that are not integers or lie outside ``[0, V)`` (V: the tracked meshes'
+        vertex count)."""
+        path = self.parts_path()
+        if path is None or not path.is_file():
+            return {}
+        try:
+            data = json.loads(path.read_text(encoding="utf-8"))
+        except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+            raise CaptureError(path, f"cannot read JSON ({exc})") from None
+        if not isinstance(data, dict):
+            raise CaptureError(path, "must be a JSON object of part name -> list of vertex "
+                                     f"indices, got {type(data).__name__}")
+        nverts = None
+        if self.mesh_topology() is not None:
+            nverts = self._topology_info[1]
+        parts: dict[str, np.ndarray] = {}
+        for name, idx in data.items():
+            if not isinstance(name, str) or not name.strip():
+                raise CaptureError(path, f"part name {name!r} must be a non-empty string")
+            if not isinstance(idx, list) or not all(
+                    isinstance(i, int) and not isinstance(i, bool) for i in idx):
+                bad = idx if not isinstance(idx, list) else next(
+                    i for i in idx if not isinstance(i, int) or isinstance(i, bool))
+                raise CaptureError(path, f"part {name!r}: vertex indices must be a list of "
+                                         f"integers, got {str(bad)[:40]!r}")
+            arr = np.array(idx, dtype=np.int64)
+            out = (arr < 0) | (arr >= nverts) if nverts is not None else arr < 0
+            if out.any():
+                k = int(np.argmax(out))
+                bound = f"[0, {nverts})" if nverts is not None else ">= 0"
+                raise CaptureError(path, f"part {name!r}: vertex index {int(arr[k])} (entry {k}) "
+                                         f"out of range {bound}"
+                                         + (f", the tracked meshes have {nverts} vertices"
+                                            if nverts is not None else ""))
+            parts[name] = arr
+        return parts
+
     def head_pose(self, segment: str, frame: str | int) -> np.ndarray | None:
         """(3, 4) float64 ``[R | t]`` with ``x_world = R @ x_head + t``, or None."""
         f = self._check_frame(segment, frame)
@@ -436,8 +507,8 @@ class Capture:
     def validate(self, check_images: bool = False) -> list[str]:
         """Problems found, one line each (empty list: none). Without ``check_images`` only
         presence is checked; with it every image, mask, background, texture, tracked mesh
-        (faces and uvs included, against :meth:`mesh_topology`) and head pose is read (slow on
-        a full capture)."""
+        (faces and uvs included, against :meth:`mesh_topology`), head pose and the parts
+        file (:meth:`parts`) is read (slow on a full capture)."""
         problems = list(self._extra_problems())
         for seg, frames in self.segments.items():
             for cam in self.cameras:
@@ -473,7 +544,8 @@ class Capture:
             try:
                 fn(*args)
             except CaptureError as exc:
-                problems.append(str(exc))
+                if str(exc) not in problems:  # e.g. a broken topology mesh, once
+                    problems.append(str(exc))
 
         for seg, f in self.frames():
             for cam, camera in self.cameras.items():
@@ -488,6 +560,7 @@ class Capture:
             p = self.texture_path(seg, f)
             if self.has_file(p):
                 attempt(read_image, p)
+        attempt(self.parts)
         for cam, camera in self.cameras.items():
             p = self.background_path(cam)
             if self.has_file(p):

@@ -9,6 +9,7 @@ Layout under the capture root (frames are 6-digit zero-padded, e.g. ``000102``):
     backgrounds/<cam>.png                         optional background plates
     tracked_mesh/<segment>/<frame>.obj            HEAD-LOCAL vertices, shared topology
     tracked_mesh/<segment>/<frame>_transform.txt  head pose [R | t], 3x4, x_world = R x_head + t
+    tracked_mesh/parts.json                       optional named parts: {name: [vertex, ...]}
     unwrapped_uv_1024/<segment>/average/<frame>.png  view-averaged UV texture
     manifest.json                                 optional metadata
 
@@ -44,6 +45,7 @@ from pica_mi.io import atomic_write_text
 
 KRT_NAME = "KRT"
 MANIFEST_NAME = "manifest.json"
+PARTS_NAME = "parts.json"
 _KRT_ROWS = (("K row 1", 3), ("K row 2", 3), ("K row 3", 3), ("distortion", 5),
              ("[R|t] row 1", 4), ("[R|t] row 2", 4), ("[R|t] row 3", 4))
 
@@ -159,8 +161,8 @@ def read_obj(path: str | os.PathLike, vertices_only: bool = False) -> dict:
     """Read a triangle OBJ: ``{vertices (V, 3) float32, faces (F, 3) int32, uvs (T, 2)
     float32, face_uvs (F, 3) int32}`` (0-based; ``uvs`` (0, 2) and ``face_uvs`` (0, 3) without
     texture coordinates). ``vertices_only`` skips faces and uvs (they are then None).
-    Polygons with more than 3 vertices, bad indices or non-numeric values raise CaptureError
-    naming the file and line."""
+    Polygons with more than 3 vertices, bad indices, non-numeric or non-finite (NaN / inf)
+    values raise CaptureError naming the file and line (and the 0-based vertex index)."""
     path = Path(path)
     text = _read_text(path)
     v_rows, v_lines, vt_rows, vt_lines, f_rows, f_lines = [], [], [], [], [], []
@@ -177,15 +179,28 @@ def read_obj(path: str | os.PathLike, vertices_only: bool = False) -> dict:
         elif head[:2] in ("f ", "f\t"):
             f_rows.append(line[2:])
             f_lines.append(no)
-    vertices = _parse_floats(path, v_rows, v_lines, 3, "vertex")
-    result = {"vertices": vertices.astype(np.float32), "faces": None, "uvs": None,
-              "face_uvs": None}
+    with np.errstate(over="ignore"):
+        vertices = _parse_floats(path, v_rows, v_lines, 3, "vertex").astype(np.float32)
+    _check_finite(path, vertices, v_lines, "vertex coordinates", "vertex")
+    result = {"vertices": vertices, "faces": None, "uvs": None, "face_uvs": None}
     if vertices_only:
         return result
-    uvs = _parse_floats(path, vt_rows, vt_lines, 2, "texture coordinate").astype(np.float32)
+    with np.errstate(over="ignore"):
+        uvs = _parse_floats(path, vt_rows, vt_lines, 2, "texture coordinate").astype(np.float32)
+    _check_finite(path, uvs, vt_lines, "texture coordinates", "texture coordinate")
     faces, face_uvs = _parse_faces(path, f_rows, f_lines, len(vertices), len(uvs))
     result.update(faces=faces, uvs=uvs, face_uvs=face_uvs)
     return result
+
+
+def _check_finite(path: Path, values: np.ndarray, lines: list[int], what: str, one: str
+                  ) -> None:
+    """CaptureError ``<path>:<line>: non-finite <what> (first at <one> K)`` (K 0-based) for
+    NaN / inf (or beyond float32) values."""
+    bad = ~np.isfinite(values).all(axis=1)
+    if bad.any():
+        k = int(np.argmax(bad))
+        raise CaptureError(f"{path}:{lines[k]}", f"non-finite {what} (first at {one} {k})")
 
 
 def _parse_floats(path: Path, rows: list[str], lines: list[int], dim: int, what: str
@@ -353,8 +368,10 @@ class MultifaceCapture(Capture):
     format = "multiface"
 
     @classmethod
-    def from_path(cls, path: Path, cache_size: int = 8) -> "MultifaceCapture":
-        """Open the capture folder ``path`` or the folder of the ``KRT`` file ``path``."""
+    def from_path(cls, path: Path, cache_size: int = 8, *, allow_outside_paths: bool = False
+                  ) -> "MultifaceCapture":
+        """Open the capture folder ``path`` or the folder of the ``KRT`` file ``path``
+        (``allow_outside_paths`` is ignored: every file lies inside the layout)."""
         path = Path(path)
         return cls(path.parent if path.is_file() else path, cache_size=cache_size)
 
@@ -473,6 +490,9 @@ class MultifaceCapture(Capture):
 
     def texture_path(self, segment, frame):
         return self.root / "unwrapped_uv_1024" / segment / "average" / f"{frame_id(frame)}.png"
+
+    def parts_path(self):
+        return self.root / "tracked_mesh" / PARTS_NAME
 
     def _parse_mesh_vertices(self, path):
         return read_obj(path, vertices_only=True)["vertices"]
