@@ -595,6 +595,22 @@ def test_transforms_json_outside_paths_opt_in(transforms, tmp_path, capsys):
     assert Capture.open(transforms).camera_ids == ["400001", "400002"]
 
 
+def test_the_command_line_refuses_outside_paths_unless_allowed(transforms, tmp_path, capsys):
+    """``pica-mi info`` on a transforms.json naming a file outside its folder: one error line
+    by default, the capture listed with ``pica-mi --allow-outside-paths``."""
+    data = json.loads(transforms.read_text())
+    outside = tmp_path / "elsewhere"
+    outside.mkdir()
+    shutil.copy(transforms.parent / data["frames"][0]["file_path"], outside / "400000.png")
+    data["frames"][0]["file_path"] = "../elsewhere/400000.png"
+    transforms.write_text(json.dumps(data))
+    assert_cli_error(cli(capsys, "info", str(transforms.parent)), "outside the capture folder",
+                     "--allow-outside-paths")
+    code, out, err = cli(capsys, "--allow-outside-paths", "info", str(transforms.parent))
+    assert code == 0 and "400000" in out, err
+    assert_cli_error(cli(capsys, "info", str(transforms.parent)), "outside the capture folder")
+
+
 def test_capture_open_takes_allow_outside_paths_for_every_format(cap):
     c = Capture.open(cap, allow_outside_paths=True)
     assert c.format == "multiface"

@@ -31,6 +31,9 @@ class World:
     full: Path        # a non-empty folder
     empty: Path       # an empty folder
     missing: Path     # a path that does not exist
+    pose8: Path       # a head-pose text file of 2 rows (8 numbers)
+    pose_image: Path  # a conditioning image of the PVA corpus
+    pose_camera: str  # its camera
 
     def fill(self, text: str) -> str:
         return text.format(**{k: str(v) for k, v in self.__dict__.items()})
@@ -71,6 +74,11 @@ COMMANDS: dict[str, list[tuple[str, list[str], str]]] = {
         ("missing input", ["assets", "import-ict", "{missing}", "--out", "{missing}.npz"],
          "{missing}"),
         ("out is a folder", ["assets", "import-ict", "{empty}", "--out", "{full}"], "{empty}"),
+    ],
+    "assets lpips": [
+        ("from a missing folder", ["assets", "lpips", "--from", "{missing}", "--cache",
+                                   "{missing}_cache"], "{missing}"),
+        ("cache is a file", ["assets", "lpips", "--cache", "{plain}"], "{plain}"),
     ],
     "fit pica": [
         ("no capture", ["fit", "pica", "--out", "{missing}"], "--capture"),
@@ -158,6 +166,9 @@ COMMANDS: dict[str, list[tuple[str, list[str], str]]] = {
                               "{missing}"], "nobody"),
         ("views 0", ["render", "pva", "{pva}", "--views", "0", "--out", "{missing}"],
          "--views"),
+        ("head pose of 2 rows", ["render", "pva", "{pva}", "--inputs", "{pose_image}",
+                                 "--cameras", "{pose_camera}", "--head-pose", "{pose8}",
+                                 "--out", "{missing}"], "{pose8}"),
         ("unknown camera", ["render", "pva", "{pva}", "--camera", "nope", "--out",
                             "{missing}"], "nope"),
     ],
@@ -213,20 +224,32 @@ def world(tmp_path_factory, variant_name) -> World:
     (full / "keep.txt").write_text("keep\n")
     empty = root / "empty"
     empty.mkdir()
+    pose8 = root / "pose8.txt"
+    pose8.write_text("1 0 0 0\n0 1 0 0\n")
+    person = sorted(p for p in corpus.iterdir() if p.is_dir())[0]
+    pose_image = sorted((person / "images").rglob("*.png"))[0]
     return World(root, capture, corpus, root / "pica", root / "pva", broken, nockpt, other,
-                 plain, full, empty, root / "missing")
+                 plain, full, empty, root / "missing", pose8, pose_image,
+                 pose_image.parent.name)
+
+
+#: table entries that test one command of the README in two situations
+README_COMMAND = {"render capture": "render", "render run": "render"}
 
 
 def test_every_command_of_the_readme_is_in_the_table():
+    """The README's command table, by command and subcommand (``fit pica``, ``render``),
+    against the keys of :data:`COMMANDS`."""
     import re
 
     readme = (Path(__file__).resolve().parents[1] / "README.md").read_text()
     table = readme[readme.index("## Commands"):readme.index("## Data formats")]
-    listed = set(re.findall(r"^\| `pica-mi ([a-z-]+(?: [a-z-]+)?)", table, re.M))
-    covered = {c.split()[0] for c in COMMANDS} | {c for c in COMMANDS}
-    for command in listed:
-        words = command.split()
-        assert command in covered or words[0] in covered, f"{command} has no bad-input cases"
+    listed = {m.group(1) + (f" {m.group(2)}" if m.group(2) else "") for m in
+              re.finditer(r"^\| `pica-mi ([a-z]+)(?: ([a-z][a-z-]*))?\b", table, re.M)}
+    covered = {README_COMMAND.get(c, c) for c in COMMANDS}
+    assert {"synth", "info", "fit pica", "fit pva", "eval", "render", "render pva",
+            "report pva", "assets import-ict", "assets lpips"} <= listed, listed
+    assert listed <= covered, f"no bad-input cases for {sorted(listed - covered)}"
     assert len(CASES) >= 60
 
 

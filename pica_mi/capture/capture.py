@@ -164,9 +164,13 @@ class Capture:
         self._topology_done = False
         self._frame_sets = {s: set(f) for s, f in self.segments.items()}
 
+    #: the default of :meth:`open`'s ``allow_outside_paths`` (the command line's
+    #: ``--allow-outside-paths`` sets it for the command it runs)
+    allow_outside_paths: bool = False
+
     @classmethod
     def open(cls, path: str | os.PathLike, cache_size: int = 8, *,
-             allow_outside_paths: bool = False) -> "Capture":
+             allow_outside_paths: bool | None = None) -> "Capture":
         """Open a capture folder (or its ``KRT`` / ``*.json`` file), detecting the layout
         among the registered formats (:func:`register_format`), in registration order:
         Multiface where a ``KRT`` file exists, ``transforms.json`` otherwise. Raises
@@ -175,7 +179,10 @@ class Capture:
         ``allow_outside_paths``: let a format whose files name other files (transforms.json's
         ``file_path``) refer to files outside the capture folder; refused by default. It is
         passed to formats whose ``from_path`` takes it (Multiface ignores it: its layout is
-        fixed)."""
+        fixed). None: :data:`Capture.allow_outside_paths`, which ``pica-mi
+        --allow-outside-paths`` sets for one command."""
+        if allow_outside_paths is None:
+            allow_outside_paths = Capture.allow_outside_paths
         p = Path(path)
         if p.is_file():
             fmt = _detect(p)

@@ -76,6 +76,10 @@ def run_lpips(args) -> int:
     from pica_mi.metrics.lpips import LPIPS_NETS, LPIPSFetchError, fetch_lpips_weights
 
     nets = LPIPS_NETS if args.net == "all" else (args.net,)
+    if args.cache is not None:
+        from pica_mi.io import check_output_folder
+
+        check_output_folder(args.cache, "--cache")
     try:
         results = fetch_lpips_weights(cache=args.cache, from_dir=args.from_dir,
                                       force=args.force, nets=nets,

@@ -29,6 +29,9 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--variant", default=None,
                         help="Mitsuba variant (default: $PICA_MI_VARIANT, else cuda_ad_rgb "
                              "when a GPU is present, else llvm_ad_rgb)")
+    parser.add_argument("--allow-outside-paths", action="store_true",
+                        help="let a capture's files (transforms.json's file_path, mask_path) "
+                             "lie outside its folder; refused by default")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     for name, module in COMMANDS.items():
         module.add_parser(sub)
@@ -39,8 +42,11 @@ def main(argv: list[str] | None = None) -> int:
     from pica_mi.capture.errors import CaptureError
     from pica_mi.variant import LLVMVersionError
 
+    from pica_mi.capture import Capture
+
     parser = build_parser()
     args = parser.parse_args(argv)
+    Capture.allow_outside_paths = bool(args.allow_outside_paths)
     try:
         return int(args.run(args) or 0)
     except (CaptureError, LLVMVersionError, ValueError, KeyError, OSError) as exc:
@@ -49,6 +55,8 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("pica-mi: interrupted", file=sys.stderr)
         return 130
+    finally:
+        Capture.allow_outside_paths = False
 
 
 def error_line(exc: BaseException) -> str:

@@ -4,6 +4,20 @@ from __future__ import annotations
 from pica_mi.render.outputs import parse_formats, write_outputs
 
 
+def read_head_pose(path):
+    """A 3x4 ``[R|t]`` head pose from a text file (12 numbers); ValueError naming the file."""
+    import numpy as np
+
+    try:
+        values = np.loadtxt(path, ndmin=1).ravel()
+    except (OSError, ValueError) as exc:
+        raise ValueError(f"{path}: not a head pose ({str(exc).splitlines()[0]})") from None
+    if values.size != 12 or not np.isfinite(values).all():
+        raise ValueError(f"{path}: expected a 3x4 head pose (12 finite numbers), got "
+                         f"{values.size} values")
+    return values.reshape(3, 4)
+
+
 def render_run(args, run_dir) -> int:
     """``pica-mi render pva RUN``: a PVA avatar of the person in the inputs, at rig cameras
     or an orbit; writes rgb, alpha and depth maps."""
@@ -47,7 +61,7 @@ def render_run(args, run_dir) -> int:
         images = torch.stack(imgs)
         pose = np.hstack([np.eye(3), np.zeros((3, 1))])
         if args.head_pose:
-            pose = np.loadtxt(args.head_pose).reshape(3, 4)
+            pose = read_head_pose(args.head_pose)
         sample, label = None, f"{len(imgs)} input images"
     else:
         ident = args.identity or (d.splits.heldout_identities or d.splits.train_identities)[0]
