@@ -314,3 +314,34 @@ def test_a_checkpoint_of_another_model_is_one_line(world, tmp_path, capsys):
                  "--quiet"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "does not fit this run's model" in err[0] and ".pt" in err[0]
+
+
+def test_a_full_disk_is_one_line_and_keeps_what_was_written(world, tmp_path, monkeypatch,
+                                                            capsys):
+    """The disk fills up while ``eval`` writes its metrics: one line naming the file and the
+    system's reason, and the metrics file of an earlier split stays as it was."""
+    import errno
+    import os
+
+    from pica_mi.cli.main import main
+
+    out = tmp_path / "metrics.json"
+    assert main(["eval", str(world.pica), "--split", "train", "--out", str(out), "--lpips",
+                 "none", "--quiet", "--max-images", "1"]) == 0
+    kept = out.read_bytes()
+    real = os.replace
+
+    def full(src, dst, *a, **k):
+        if Path(dst).parent == tmp_path:
+            raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC), str(dst))
+        return real(src, dst, *a, **k)
+
+    monkeypatch.setattr(os, "replace", full)
+    capsys.readouterr()
+    assert main(["eval", str(world.pica), "--split", "heldout-cameras", "--out", str(out),
+                 "--lpips", "none", "--quiet", "--max-images", "1"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith(f"pica-mi: error: {tmp_path}/metrics")
+    assert "No space left on device" in err[0]
+    assert out.read_bytes() == kept
+    assert not [p for p in tmp_path.iterdir() if p.name.startswith(".")]   # no temporary left
