@@ -9,7 +9,7 @@ test:
 demo:
 	bash scripts/demo.sh
 
-bench:          ## every benchmark at its full size; writes benchmarks/results/summary.md
+bench:          ## every benchmark at its full size; writes docs/benchmarks/summary.md and .json (committed)
 	bash scripts/setup.sh
 	$(PY) benchmarks/run_all.py
 

@@ -86,7 +86,7 @@ def main() -> None:
         print(f"  {name:24s} {t:7.2f} ms  {100 * t / total:5.1f}%")
     print(f"  {'total':24s} {total:7.2f} ms per frame ({1000 / total:.1f} frames/s)")
     write_result(args.json, "pica_frame", f"PiCA frame, forward, {args.size}x{args.size} "
-                 f"({args.config} decoders)", total, variant=variant,
+                 f"({args.config} decoders)", total, variant=variant, size=args.size,
                  shares={"decode": decode / total, "mesh": mesh / total,
                          "rasterize": min(raster, render) / total, "shade": shade / total})
 

@@ -1,21 +1,27 @@
 """PiCA's pixel decoder, forward + backward over N shading points: the Dr.Jit network that the
-``pica_pixel_decoder`` shader runs versus the same network in PyTorch, same inputs, same CPU.
+``pica_pixel_decoder`` shader runs versus the same network in PyTorch, eager and compiled
+(``torch.compile``, inductor), same inputs, same machine, same process.
 
-Usage: python benchmarks/pixel_decoder.py [--points 1000000] [--repeats 5]
-Prints the median times and the ratio (PyTorch time / Dr.Jit time).
+Usage: python benchmarks/pixel_decoder.py [--points 65536 1000000] [--repeats 5]
+Prints, per size, the median times and the ratio against the faster PyTorch (the reference a
+speed claim is made against); 65,536 points is what a training step shades (a 128 x 128 frame
+with 2 x 2 subpixels). ``--json`` writes one record per size.
 """
 from __future__ import annotations
 
 import argparse
+import json
 import time
 
 import numpy as np
-from _result import write_result
+from _result import result_record
 
 
 def main() -> None:
     ap = argparse.ArgumentParser()
-    ap.add_argument("--points", type=int, default=1_000_000)
+    ap.add_argument("--points", type=int, nargs="+", default=[65_536, 1_000_000])
+    ap.add_argument("--no-compile", action="store_true",
+                    help="leave torch.compile out (it needs a C++ compiler)")
     ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--threads", type=int, default=None,
                     help="threads for both (default: all cores); 1 for a fair comparison "
@@ -35,14 +41,29 @@ def main() -> None:
         torch.set_num_threads(args.threads)
         dr.set_thread_count(args.threads)
 
-    from pica_mi.drjit_util import weights_as_scalars
-    from pica_mi.pica.pixel_decoder import (PixelDecoderConfig, PixelDecoderParams, _bilinear_torch,
-                                            evaluate_drjit, evaluate_torch)
+    from pica_mi.pica.pixel_decoder import PixelDecoderConfig, PixelDecoderParams
 
     torch.manual_seed(0)
     cfg = PixelDecoderConfig()
     params = PixelDecoderParams(cfg)
-    n = args.points
+    records = []
+    for n in args.points:
+        records.append(_measure(n, args, params, cfg, variant))
+    if args.json:
+        from pathlib import Path
+
+        Path(args.json).write_text(json.dumps(records if len(records) > 1 else records[0],
+                                              indent=1))
+
+
+def _measure(n, args, params, cfg, variant) -> dict:
+    import drjit as dr
+    import mitsuba as mi
+    import torch
+
+    from pica_mi.drjit_util import weights_as_scalars
+    from pica_mi.pica.pixel_decoder import _bilinear_torch, evaluate_drjit, evaluate_torch
+
     rng = np.random.default_rng(0)
     # screen-space inputs as a rasterizer produces them: a smooth, slightly warped uv grid
     # (neighbouring pixels read neighbouring texels) and the matching surface points
@@ -84,27 +105,51 @@ def main() -> None:
     tuv, txyz = torch.tensor(uv), torch.tensor(xyz)
     texpr, tw = torch.tensor(expr_map, requires_grad=True), torch.tensor(w_out)
 
-    def run_torch():
-        params.zero_grad(set_to_none=True)
-        texpr.grad = None
-        t0 = time.perf_counter()
+    def forward_torch(tuv, txyz, texpr, tw):
         e = _bilinear_torch(texpr, tuv)
-        rgb = evaluate_torch(params, tuv, txyz, e)
-        (rgb * tw).sum().backward()
-        return time.perf_counter() - t0
+        return (evaluate_torch(params, tuv, txyz, e) * tw).sum()
 
+    def timed(fn):
+        def run():
+            params.zero_grad(set_to_none=True)
+            texpr.grad = None
+            t0 = time.perf_counter()
+            fn(tuv, txyz, texpr, tw).backward()
+            return time.perf_counter() - t0
+        return run
+
+    t0 = time.perf_counter()
     for _ in range(3):  # the first calls compile kernels (cached on disk afterwards)
         run_drjit()
-    run_torch()
+    compile_drjit = time.perf_counter() - t0
+    eager = timed(forward_torch)
+    eager()
     td = float(np.median([run_drjit() for _ in range(args.repeats)]))
-    tt = float(np.median([run_torch() for _ in range(args.repeats)]))
+    te = float(np.median([eager() for _ in range(args.repeats)]))
+    tc = compile_torch = None
+    if not args.no_compile:
+        compiled = timed(torch.compile(forward_torch, dynamic=False))
+        t0 = time.perf_counter()
+        compiled()
+        compiled()
+        compile_torch = time.perf_counter() - t0
+        tc = float(np.median([compiled() for _ in range(args.repeats)]))
+    best = min(t for t in (te, tc) if t is not None)
     print(f"pixel decoder fwd+bwd (all parameter and map gradients), {n} points, {variant}, "
           f"threads: torch {torch.get_num_threads()}, Dr.Jit {dr.thread_count()}")
-    print(f"  Dr.Jit  {td * 1000:8.1f} ms")
-    print(f"  PyTorch {tt * 1000:8.1f} ms")
-    print(f"  ratio (PyTorch / Dr.Jit): {tt / td:.1f}x")
-    write_result(args.json, "pixel_decoder", f"PiCA pixel decoder fwd+bwd, {n} points "
-                 "(Dr.Jit vs PyTorch)", td * 1000, tt * 1000, target=">= 10x", variant=variant)
+    print(f"  Dr.Jit          {td * 1000:8.1f} ms   ({n / td / 1e6:.1f} M points/s)")
+    print(f"  PyTorch eager   {te * 1000:8.1f} ms   ({te / td:.1f}x)")
+    if tc is not None:
+        print(f"  PyTorch compile {tc * 1000:8.1f} ms   ({tc / td:.1f}x)")
+    print(f"  first calls: Dr.Jit {compile_drjit:.1f} s (3 calls)"
+          + (f", torch.compile {compile_torch:.1f} s (2 calls)" if compile_torch else ""))
+    return result_record(
+        "pixel_decoder", f"PiCA pixel decoder fwd+bwd, {n} points (Dr.Jit vs the best "
+        f"PyTorch: {'compiled' if best == tc else 'eager'})", td * 1000, best * 1000,
+        target=">= 8x at 65,536 points, >= 10x at 1M", variant=variant, points=n,
+        torch_eager_ms=te * 1000, torch_compiled_ms=None if tc is None else tc * 1000,
+        first_calls_s={"drjit_3_calls": compile_drjit, "torch_compile_2_calls": compile_torch},
+        threads={"torch": torch.get_num_threads(), "drjit": dr.thread_count()})
 
 
 if __name__ == "__main__":

@@ -1,7 +1,10 @@
 """PVA's pixel-aligned field, forward + backward throughput: inside the ``pica_volume``
 Mitsuba integrator (torch inputs bridged once per render with ``dr.wrap``, the replay
 backward with the fused field adjoint) versus the plain PyTorch implementation of the same
-field and renderer (``pica_mi.volume.reference_torch``), same rays, samples, sizes and CPU.
+field and renderer (``pica_mi.volume.reference_torch``: one batched ``grid_sample`` over all
+views), eager and compiled with ``torch.compile`` (inductor), same rays, samples, sizes and
+CPU. The ratio is against the faster of the two. The radiance network is 32 wide by default,
+the width every PVA result uses (``--hidden``; ``--config paper`` is the paper's 8 x 256).
 
 One step renders ``--rays`` pixels of a target view (PVA trains on 4 images x 256 rays) with
 ``--samples`` samples each, from ``--views`` conditioning feature maps, and back-propagates a
@@ -28,6 +31,9 @@ def main() -> None:
     ap.add_argument("--rays", type=int, default=1024)
     ap.add_argument("--samples", type=int, default=128)
     ap.add_argument("--views", type=int, default=2)
+    ap.add_argument("--hidden", type=int, nargs="+", default=[32, 32],
+                    help="radiance network widths (small config; default 32 32)")
+    ap.add_argument("--no-compile", action="store_true", help="leave torch.compile out")
     ap.add_argument("--feature-size", type=int, default=64)
     ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--threads", type=int, default=0,
@@ -55,7 +61,11 @@ def main() -> None:
 
     torch.manual_seed(0)
     base = PixelAlignedFieldConfig.paper() if args.config == "paper" else PixelAlignedFieldConfig.small()
-    cfg = PixelAlignedFieldConfig(**{**base.__dict__, "n_views": args.views})
+    import dataclasses
+
+    cfg = dataclasses.replace(base, n_views=args.views)
+    if args.config == "small":
+        cfg = dataclasses.replace(cfg, hidden=tuple(args.hidden))
     volume = VolumeConfig(n_samples=args.samples)
     size = 128
 
@@ -102,25 +112,46 @@ def main() -> None:
     o, d = torch.tensor(o, dtype=torch.float32), torch.tensor(d, dtype=torch.float32)
     u = torch.tensor(jitter_numpy(pixels, args.samples, 1))
 
-    def step_torch():
-        for t in leaves:
-            t.grad = None
-        t0 = time.perf_counter()
+    pix = torch.as_tensor(pixels)
+
+    def loss_torch(features, background, gain, bias):
         out = render_rays_torch(
             lambda x, dd: pixel_aligned_field_torch(params, x, dd, features, proj, codes),
-            o, d, u, background.reshape(-1, 3)[torch.as_tensor(pixels)], gain, bias)
-        loss = ((out[:, :3] - target_rgb) ** 2).sum()
-        t1 = time.perf_counter()
-        loss.backward()
-        t2 = time.perf_counter()
-        return t1 - t0, t2 - t1
+            o, d, u, background.reshape(-1, 3)[pix], gain, bias)
+        return ((out[:, :3] - target_rgb) ** 2).sum()
 
+    def timed(fn):
+        def step():
+            for t in leaves:
+                t.grad = None
+            t0 = time.perf_counter()
+            loss = fn(features, background, gain, bias)
+            t1 = time.perf_counter()
+            loss.backward()
+            t2 = time.perf_counter()
+            return t1 - t0, t2 - t1
+        return step
+
+    step_eager = timed(loss_torch)
+    t0 = time.perf_counter()
     for _ in range(3):  # the first calls compile the kernels (cached on disk afterwards)
         step_ours()
-    step_torch()
+    first_ours = time.perf_counter() - t0
+    step_eager()
+    step_compiled = first_compiled = None
+    if not args.no_compile:
+        step_compiled = timed(torch.compile(loss_torch, dynamic=False))
+        t0 = time.perf_counter()
+        step_compiled()
+        step_compiled()
+        first_compiled = time.perf_counter() - t0
     load = os.getloadavg()[0]
     ours = np.median([step_ours() for _ in range(args.repeats)], axis=0)
-    ref = np.median([step_torch() for _ in range(args.repeats)], axis=0)
+    eager = np.median([step_eager() for _ in range(args.repeats)], axis=0)
+    compiled = None if step_compiled is None else \
+        np.median([step_compiled() for _ in range(args.repeats)], axis=0)
+    ref = eager if compiled is None or eager.sum() <= compiled.sum() else compiled
+    best = "eager" if ref is eager else "compiled"
     n = args.rays * args.samples
     t_ours, t_ref = float(ours.sum()), float(ref.sum())
     sps_ours, sps_ref = n / t_ours, n / t_ref
@@ -130,17 +161,28 @@ def main() -> None:
           f"torch {torch.get_num_threads()}; load average {load:.2f} on {os.cpu_count()} cores")
     print(f"  Mitsuba integrator {sps_ours / 1e6:7.3f} M samples/s  ({t_ours * 1000:7.1f} ms: "
           f"forward {ours[0] / t_ours:.0%}, backward {ours[1] / t_ours:.0%})")
-    print(f"  PyTorch            {sps_ref / 1e6:7.3f} M samples/s  ({t_ref * 1000:7.1f} ms: "
-          f"forward {ref[0] / t_ref:.0%}, backward {ref[1] / t_ref:.0%})")
-    print(f"  ratio (ours / PyTorch): {sps_ours / sps_ref:.2f}x")
+    for label, r in (("PyTorch eager", eager), ("PyTorch compiled", compiled)):
+        if r is not None:
+            print(f"  {label:18s} {n / r.sum() / 1e6:7.3f} M samples/s  ({r.sum() * 1000:7.1f} "
+                  f"ms: forward {r[0] / r.sum():.0%}, backward {r[1] / r.sum():.0%})")
+    print(f"  ratio (ours / the best PyTorch, {best}): {sps_ours / sps_ref:.2f}x")
+    print(f"  first calls: ours {first_ours:.1f} s (3 steps)"
+          + (f", torch.compile {first_compiled:.1f} s (2 steps)" if first_compiled else ""))
     write_result(args.json, "pva_field",
-                 f"PVA pixel-aligned field fwd+bwd in the Mitsuba integrator vs PyTorch, "
-                 f"{args.rays} rays x {args.samples} samples ({args.config})",
+                 f"PVA pixel-aligned field fwd+bwd in the Mitsuba integrator vs the best "
+                 f"PyTorch ({best}), {args.rays} rays x {args.samples} samples "
+                 f"({args.config}, hidden {list(cfg.hidden)})",
                  sps_ours, sps_ref, unit="samples/s", ratio=sps_ours / sps_ref, target=">= 2x",
-                 variant=variant, config=args.config, weights=cfg.n_weights,
+                 variant=variant, config=args.config, hidden=list(cfg.hidden),
+                 weights=cfg.n_weights,
                  forward_share=float(ours[0] / t_ours), backward_share=float(ours[1] / t_ours),
                  reference_forward_share=float(ref[0] / t_ref), load_average=load,
-                 threads=[dr.thread_count(), torch.get_num_threads()])
+                 torch_eager_samples_per_s=float(n / eager.sum()),
+                 torch_compiled_samples_per_s=None if compiled is None else
+                 float(n / compiled.sum()),
+                 first_calls_s={"ours_3_steps": first_ours,
+                                "torch_compile_2_steps": first_compiled},
+                 threads={"drjit": dr.thread_count(), "torch": torch.get_num_threads()})
 
 
 if __name__ == "__main__":

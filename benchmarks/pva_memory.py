@@ -2,7 +2,9 @@
 photometric loss, backward into weights, feature maps, background and colour correction) at
 n_s = 64, 128, 256 samples per ray: the ``pica_volume`` integrator, whose replay backward keeps
 no sample alive, next to the PyTorch reference, whose autograd keeps every sample's
-activations.
+activations, and the PyTorch reference with ``torch.utils.checkpoint`` over chunks of samples
+(the field's activations recomputed in the backward pass: the fair peer of a replay backward).
+The radiance network is 32 wide (``--hidden``), as in every PVA result.
 
 Each measurement runs in a fresh process: after a warm-up step (which compiles the kernels)
 the peak resident set is reset (``/proc/self/clear_refs``), and the step's peak RSS above the
@@ -29,8 +31,14 @@ def _status_kb(field: str) -> int:
     raise RuntimeError(f"{field} not in /proc/self/status")
 
 
-def child(kind: str, rays: int, samples: int) -> dict:
+KINDS = ("ours", "torch", "torch_checkpointed")
+CHUNKS = 16
+
+
+def child(kind: str, rays: int, samples: int, hidden: tuple) -> dict:
     sys.argv = [sys.argv[0], "--rays", str(rays), "--samples", str(samples)]
+    import dataclasses
+
     import numpy as np
     import torch
 
@@ -49,7 +57,7 @@ def child(kind: str, rays: int, samples: int) -> dict:
     from pica_mi.volume.sampling import jitter_numpy
 
     torch.manual_seed(0)
-    cfg = PixelAlignedFieldConfig.small()
+    cfg = dataclasses.replace(PixelAlignedFieldConfig.small(), hidden=tuple(hidden))
     volume = VolumeConfig(n_samples=samples)
     size = 128
 
@@ -82,10 +90,20 @@ def child(kind: str, rays: int, samples: int) -> dict:
         o, d = torch.tensor(o, dtype=torch.float32), torch.tensor(d, dtype=torch.float32)
         u = torch.tensor(jitter_numpy(pixels, samples, 1))
 
+        def field(x, dd):
+            return pixel_aligned_field_torch(params, x, dd, features, proj, codes)
+
+        def checkpointed(x, dd):
+            from torch.utils.checkpoint import checkpoint
+
+            parts = [checkpoint(field, xc, dc, use_reentrant=False)
+                     for xc, dc in zip(x.chunk(CHUNKS), dd.chunk(CHUNKS))]
+            return torch.cat([p[0] for p in parts]), torch.cat([p[1] for p in parts])
+
         def step():
-            out = render_rays_torch(
-                lambda x, dd: pixel_aligned_field_torch(params, x, dd, features, proj, codes),
-                o, d, u, background.reshape(-1, 3)[torch.as_tensor(pixels)], gain, bias)
+            out = render_rays_torch(field if kind == "torch" else checkpointed,
+                                    o, d, u, background.reshape(-1, 3)[torch.as_tensor(pixels)],
+                                    gain, bias)
             ((out[:, :3] - goal) ** 2).sum().backward()
 
     step()  # compiles the kernels
@@ -95,7 +113,10 @@ def child(kind: str, rays: int, samples: int) -> dict:
     base = _status_kb("VmRSS")
     step()
     peak = _status_kb("VmHWM")
-    watermark = dr.detail.malloc_watermark(dr.JitBackend.LLVM) if kind == "ours" else 0
+    import mitsuba as mi
+
+    backend = dr.JitBackend.CUDA if mi.variant().startswith("cuda") else dr.JitBackend.LLVM
+    watermark = dr.detail.malloc_watermark(backend) if kind == "ours" else 0
     return {"kind": kind, "samples": samples, "rays": rays, "baseline_mb": base / 1024,
             "step_peak_mb": (peak - base) / 1024, "drjit_watermark_mb": watermark / 2**20}
 
@@ -105,35 +126,40 @@ def main() -> None:
     ap.add_argument("--rays", type=int, default=1024)
     ap.add_argument("--samples", default="64,128,256")
     ap.add_argument("--json", default=None)
+    ap.add_argument("--hidden", type=int, nargs="+", default=[32, 32])
     ap.add_argument("--child", default=None, help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.child:
-        print(json.dumps(child(args.child, args.rays, int(args.samples))))
+        print(json.dumps(child(args.child, args.rays, int(args.samples), args.hidden)))
         return
 
     rows = []
     for n in [int(v) for v in args.samples.split(",")]:
-        for kind in ("ours", "torch"):
+        for kind in KINDS:
             done = subprocess.run([sys.executable, __file__, "--child", kind, "--rays",
-                                   str(args.rays), "--samples", str(n)], check=False,
+                                   str(args.rays), "--samples", str(n), "--hidden",
+                                   *map(str, args.hidden)], check=False,
                                   capture_output=True,
                                   text=True, timeout=1800)
             if done.returncode != 0:
                 raise SystemExit(f"pva_memory: child {kind} n_s={n} failed:\n{done.stderr[-2000:]}")
             rows.append(json.loads(done.stdout.strip().splitlines()[-1]))
-    print(f"PVA training step, {args.rays} rays, small pixel-aligned field: peak memory above "
-          f"the step's starting RSS (load average {os.getloadavg()[0]:.2f})")
-    print("  n_s   ours RSS (Dr.Jit watermark)   PyTorch RSS")
+    print(f"PVA training step, {args.rays} rays, pixel-aligned field hidden {args.hidden}: peak "
+          f"memory above the step's starting RSS (load average {os.getloadavg()[0]:.2f})")
+    print("  n_s   ours RSS (Dr.Jit watermark)   PyTorch RSS   PyTorch checkpointed RSS")
     by = {(r["kind"], r["samples"]): r for r in rows}
     for n in sorted({r["samples"] for r in rows}):
-        o, t = by[("ours", n)], by[("torch", n)]
+        o, t, c = by[("ours", n)], by[("torch", n)], by[("torch_checkpointed", n)]
         print(f"  {n:4d}   {o['step_peak_mb']:7.1f} MB ({o['drjit_watermark_mb']:6.1f} MB)"
-              f"        {t['step_peak_mb']:7.1f} MB")
+              f"        {t['step_peak_mb']:7.1f} MB   {c['step_peak_mb']:7.1f} MB")
     n_max = max(r["samples"] for r in rows)
     write_result(args.json, "pva_memory",
-                 f"PVA training step peak memory at n_s={n_max}, {args.rays} rays (ours vs PyTorch)",
-                 by[("ours", n_max)]["step_peak_mb"], by[("torch", n_max)]["step_peak_mb"],
-                 unit="MB", target="flat in n_s", rows=rows)
+                 f"PVA training step peak memory at n_s={n_max}, {args.rays} rays (ours vs "
+                 f"PyTorch with checkpointing)",
+                 by[("ours", n_max)]["step_peak_mb"],
+                 by[("torch_checkpointed", n_max)]["step_peak_mb"], unit="MB",
+                 target="flat in n_s", rows=rows, hidden=args.hidden,
+                 variant=os.environ.get("PICA_MI_VARIANT", "llvm_ad_rgb"))
 
 
 if __name__ == "__main__":

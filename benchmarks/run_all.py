@@ -1,6 +1,6 @@
 """Runs every benchmark, one process each, and writes one summary table.
 
-Usage: python benchmarks/run_all.py [--out benchmarks/results] [--quick] [--only NAME ...]
+Usage: python benchmarks/run_all.py [--out docs/benchmarks] [--quick] [--only NAME ...]
 
 Writes ``OUT/summary.md`` (Markdown table) and ``OUT/summary.json`` (the records each script
 wrote with ``--json``) and prints the table. ``--quick`` runs tiny sizes, to check that the
@@ -23,11 +23,19 @@ HERE = Path(__file__).resolve().parent
 BENCHMARKS = {
     "pixel_decoder": ("pixel_decoder.py", [], ["--points", "20000", "--repeats", "1"]),
     "pica_frame": ("pica_frame.py", [], ["--size", "64", "--repeats", "1", "--config", "small"]),
+    "pica_frame_1024": ("pica_frame.py", ["--size", "1024", "--repeats", "5"],
+                        ["--size", "48", "--repeats", "1", "--config", "small"]),
     "synth_default": ("synth_default.py", [],
                       ["--cameras", "2", "--size", "32", "--frames", "1"]),
-    "pva_field": ("pva_field.py", ["--threads", "1"],
-                  ["--rays", "64", "--samples", "16", "--repeats", "1"]),
+    "pva_field": ("pva_field.py", [],
+                  ["--rays", "64", "--samples", "16", "--repeats", "1", "--hidden", "8",
+                   "--no-compile"]),
     "pva_memory": ("pva_memory.py", [], ["--rays", "64", "--samples", "8,16"]),
+    "pica_step": ("train_step.py", ["--method", "pica"],
+                  ["--method", "pica", "--steps", "1", "--warmup", "1", "--size", "32"]),
+    "pva_step": ("train_step.py", ["--method", "pva"],
+                 ["--method", "pva", "--steps", "1", "--warmup", "1", "--size", "32",
+                  "--fit", "--hidden", "8", "--views", "1", "--samples", "8"]),
 }
 
 
@@ -57,7 +65,7 @@ def markdown(records: list[dict]) -> str:
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--out", default=str(HERE / "results"))
+    ap.add_argument("--out", default=str(HERE.parent / "docs" / "benchmarks"))
     ap.add_argument("--quick", action="store_true")
     ap.add_argument("--only", nargs="+", choices=sorted(BENCHMARKS), default=None)
     args = ap.parse_args(argv)
@@ -69,8 +77,8 @@ def main(argv=None) -> int:
         with tempfile.TemporaryDirectory() as tmp:
             result = Path(tmp) / "result.json"
             extra = ["--out", tmp] if name == "synth_default" else []
-            cmd = [sys.executable, str(HERE / script), *(quick if args.quick else full),
-                   *extra, "--json", str(result)]
+            cmd = [sys.executable, str(HERE / script), "--json", str(result), *extra,
+                   *(quick if args.quick else full)]
             print(f"== {name}: {' '.join(cmd[1:])}", flush=True)
             t0 = time.perf_counter()
             done = subprocess.run(cmd, cwd=HERE)
@@ -78,9 +86,10 @@ def main(argv=None) -> int:
                 failed = True
                 records.append({"name": name, "error": f"exit {done.returncode}"})
                 continue
-            rec = json.loads(result.read_text())
-            rec["wall_s"] = time.perf_counter() - t0
-            records.append(rec)
+            recs = json.loads(result.read_text())
+            for rec in recs if isinstance(recs, list) else [recs]:
+                rec["wall_s"] = time.perf_counter() - t0
+                records.append(rec)
     table = markdown(records)
     (out / "summary.md").write_text(table)
     (out / "summary.json").write_text(json.dumps(records, indent=1))

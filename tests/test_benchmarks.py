@@ -18,12 +18,21 @@ def test_run_all_quick_writes_one_summary(tmp_path):
                            str(tmp_path)], capture_output=True, text=True, timeout=900)
     assert done.returncode == 0, done.stdout[-2000:] + done.stderr[-2000:]
     records = json.loads((tmp_path / "summary.json").read_text())
-    assert [r["name"] for r in records] == ["pixel_decoder", "pica_frame", "synth_default",
-                                            "pva_field", "pva_memory"]
+    assert [r["name"] for r in records] == ["pixel_decoder", "pica_frame", "pica_frame",
+                                            "synth_default", "pva_field", "pva_memory",
+                                            "pica_step", "pva_step"]
     pd = records[0]
     assert pd["ours"] > 0 and pd["reference"] > 0
     assert pd["ratio"] == pytest.approx(pd["reference"] / pd["ours"])
+    # the reference is the faster of eager and compiled PyTorch
+    assert pd["reference"] == pytest.approx(min(pd["torch_eager_ms"], pd["torch_compiled_ms"]))
+    for r in records:   # every record says what it was measured on
+        assert r["commit"] and r["machine"] and r["variant"] and r["date"], r["name"]
+    for r in records[-2:]:   # the training steps, part by part
+        assert r["ours"] > 0 and sum(r["shares"].values()) == pytest.approx(1.0, abs=1e-6)
+        assert any(k.startswith("render") for k in r["parts_ms"])
     assert sum(records[1]["shares"].values()) == pytest.approx(1.0, abs=1e-6)
+    assert records[1]["size"] != records[2]["size"]
     table = (tmp_path / "summary.md").read_text()
     assert table.startswith("| benchmark |") and table.count("\n") == 2 + len(records)
 

@@ -31,16 +31,14 @@ def sample_features_torch(features: torch.Tensor, projections: torch.Tensor,
     -> (N, n, C): bilinear, OpenCV pixel centres, border clamped."""
     n, _, h, w = features.shape
     xh = torch.cat([x, torch.ones_like(x[:, :1])], 1)
-    out = []
-    for v in range(n):
-        q = xh @ projections[v].t()
-        z = q[:, 2].clamp(min=1e-6)
-        u, vv = q[:, 0] / z, q[:, 1] / z
-        grid = torch.stack([(2 * u + 1) / w - 1, (2 * vv + 1) / h - 1], 1)
-        s = F.grid_sample(features[v:v + 1], grid[None, :, None], mode="bilinear",
-                          padding_mode="border", align_corners=False)
-        out.append(s[0, :, :, 0].t())
-    return torch.stack(out, 1)
+    q = torch.einsum("nc,vrc->vnr", xh, projections)                    # (n, N, 3)
+    z = q[..., 2].clamp(min=1e-6)
+    u, vv = q[..., 0] / z, q[..., 1] / z
+    grid = torch.stack([(2 * u + 1) / w - 1, (2 * vv + 1) / h - 1], -1)  # (n, N, 2)
+    # one grid_sample over every view (batch n): its CPU backward runs on all threads
+    s = F.grid_sample(features, grid[:, :, None], mode="bilinear", padding_mode="border",
+                      align_corners=False)                               # (n, C, N, 1)
+    return s[..., 0].permute(2, 0, 1)
 
 
 def view_depths_torch(projections: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
