@@ -3,7 +3,8 @@
 Usage: python benchmarks/run_all.py [--out docs/benchmarks] [--quick] [--only NAME ...]
 
 Writes ``OUT/summary.md`` (Markdown table) and ``OUT/summary.json`` (the records each script
-wrote with ``--json``) and prints the table. ``--quick`` runs tiny sizes, to check that the
+wrote with ``--json``) and prints the table; with ``--only`` the records of those benchmarks
+replace theirs in an existing summary. ``--quick`` runs tiny sizes, to check that the
 scripts work; its figures mean nothing. Each figure is one run's ratio of ours to a reference
 on the same machine, measured in the same process.
 """
@@ -84,12 +85,25 @@ def main(argv=None) -> int:
             done = subprocess.run(cmd, cwd=HERE)
             if done.returncode != 0 or not result.exists():
                 failed = True
-                records.append({"name": name, "error": f"exit {done.returncode}"})
+                records.append({"name": name, "benchmark": name,
+                                "error": f"exit {done.returncode}"})
                 continue
             recs = json.loads(result.read_text())
             for rec in recs if isinstance(recs, list) else [recs]:
                 rec["wall_s"] = time.perf_counter() - t0
+                rec["benchmark"] = name
                 records.append(rec)
+    if args.only and (out / "summary.json").exists():   # replace those records, keep the rest
+        fresh = {r["benchmark"] for r in records}
+        merged = []
+        for old in json.loads((out / "summary.json").read_text()):
+            which = old.get("benchmark", old["name"])
+            if which not in fresh:
+                merged.append(old)
+            elif not any(r.get("benchmark") == which for r in merged):
+                merged += [r for r in records if r["benchmark"] == which]
+        merged += [r for r in records if r not in merged]
+        records = merged
     table = markdown(records)
     (out / "summary.md").write_text(table)
     (out / "summary.json").write_text(json.dumps(records, indent=1))

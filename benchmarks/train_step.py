@@ -28,7 +28,8 @@ FIT_ARGS = {"pica": [], "pva": ["--hidden", "32", "32", "--heldout-identities", 
 
 
 class Timers:
-    """Wall time per label of wrapped callables (nested calls count once, in the outer)."""
+    """Wall time per label of wrapped callables in the current step (nested calls count
+    once, in the outer)."""
 
     def __init__(self):
         self.total = defaultdict(float)
@@ -132,7 +133,8 @@ def main() -> None:
     rng = np.random.default_rng(0)
     timers = Timers()
 
-    def step(k: int, record: bool) -> float:
+    def step(k: int) -> dict:
+        timers.total.clear()
         t0 = time.perf_counter()
         losses = method.training_step(k, rng)
         t1 = time.perf_counter()
@@ -144,41 +146,38 @@ def main() -> None:
             with torch.no_grad():
                 method.after_step(k)
         t3 = time.perf_counter()
-        if record:
-            timers.total["_forward"] += t1 - t0
-            timers.total["backward (torch + Dr.Jit replay)"] += t2 - t1
-            timers.total["Adam, after_step"] += t3 - t2
-        return t3 - t0
+        parts = dict(timers.total)
+        parts["forward, other"] = max(t1 - t0 - sum(parts.values()), 0.0)
+        parts["backward (torch + Dr.Jit replay)"] = t2 - t1
+        parts["Adam, after_step"] = t3 - t2
+        return {"total": t3 - t0, **parts}
 
     t0 = time.perf_counter()
     for k in range(1, args.warmup + 1):
-        step(k, False)
+        step(k)
     warmup_s = time.perf_counter() - t0
-    timers.total.clear()
     _instrument(args.method, method, timers)
-    times = [step(args.warmup + k, True) for k in range(1, args.steps + 1)]
-    forward = timers.total.pop("_forward")
-    parts_in_forward = sum(v for k, v in timers.total.items()
-                           if k not in ("backward (torch + Dr.Jit replay)", "Adam, after_step",
-                                        "forward, other"))
-    timers.total["forward, other"] = max(forward - parts_in_forward, 0.0)
-    total = sum(timers.total.values())
-    per_step = {k: 1000 * v / args.steps for k, v in sorted(timers.total.items(),
-                                                            key=lambda kv: -kv[1])}
-    median = float(np.median(times)) * 1000
+    steps = [step(args.warmup + k) for k in range(1, args.steps + 1)]
+    # medians: a kernel still compiling in a timed step (PVA: a view count not drawn during the
+    # warm-up) is one outlier, not a tenth of the mean
+    median = 1000 * float(np.median([s["total"] for s in steps]))
+    labels = sorted({k for s in steps for k in s if k != "total"})
+    per_step = {k: 1000 * float(np.median([s.get(k, 0.0) for s in steps])) for k in labels}
+    per_step = dict(sorted(per_step.items(), key=lambda kv: -kv[1]))
+    total = sum(per_step.values())
     setting = " ".join([cfg.name, *FIT_ARGS[args.method], *args.fit])
     print(f"{args.method} training step ({setting}, {args.size}x{args.size}), "
           f"{variant}, threads: torch {torch.get_num_threads()}, Dr.Jit {dr.thread_count()}; "
           f"median {median:.1f} ms over {args.steps} steps (the first {args.warmup}: "
-          f"{warmup_s:.1f} s, compiling)")
+          f"{warmup_s:.1f} s, compiling); medians per part:")
     for k, v in per_step.items():
-        print(f"  {k:36s} {v:8.1f} ms  {v / (1000 * total / args.steps):5.1%}")
+        print(f"  {k:36s} {v:8.1f} ms  {v / total:5.1%}")
     if args.json:
         record = result_record(
             f"{args.method}_step", f"{args.method} training step, part by part "
             f"({setting}, {args.size}x{args.size})",
             median, unit="ms", variant=variant, parts_ms=per_step,
-            shares={k: v / (1000 * total / args.steps) for k, v in per_step.items()},
+            shares={k: v / total for k, v in per_step.items()},
             warmup_s=warmup_s, steps=args.steps,
             threads={"torch": torch.get_num_threads(), "drjit": dr.thread_count()})
         Path(args.json).write_text(json.dumps(record, indent=1))

@@ -345,3 +345,20 @@ def test_a_full_disk_is_one_line_and_keeps_what_was_written(world, tmp_path, mon
     assert "No space left on device" in err[0]
     assert out.read_bytes() == kept
     assert not [p for p in tmp_path.iterdir() if p.name.startswith(".")]   # no temporary left
+
+
+def test_a_run_made_before_data_signatures_still_refuses_another_capture(world, tmp_path,
+                                                                         capsys):
+    """Runs written before run files recorded their data (no ``data`` key) are compared with
+    the capture they name, when it is still there."""
+    from pica_mi.cli.main import main
+
+    run = Path(shutil.copytree(world.pica, tmp_path / "run"))
+    info = json.loads((run / "pica.json").read_text())
+    del info["data"]
+    (run / "pica.json").write_text(json.dumps(info))
+    assert main(["eval", str(run), "--split", "train", "--capture", str(world.other), "--out",
+                 str(tmp_path / "m.json"), "--quiet"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "not the data the run was fitted to" in err[0]
+    assert "999999" in err[0]

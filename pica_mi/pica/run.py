@@ -80,7 +80,12 @@ def open_run(run_dir, capture_dir=None, load_weights: bool = True) -> PiCAMethod
     if not capture_dir and not isinstance(info.get("capture"), str):
         raise ValueError(f"{run_dir / RUN_FILE}: no 'capture' path (give --capture)")
     capture = Capture.open(capture_dir or info["capture"])
-    check_same_data(info.get("data"), data_signature(capture), capture.root, run_dir / RUN_FILE)
+    recorded = info.get("data")
+    original = info.get("capture")
+    if recorded is None and capture_dir and isinstance(original, str) and Path(original).exists() \
+            and Path(original).resolve() != Path(capture_dir).resolve():
+        recorded = data_signature(Capture.open(original))    # a run made before "data"
+    check_same_data(recorded, data_signature(capture), capture.root, run_dir / RUN_FILE)
     splits = Splits.load(run_dir / "splits.json")
     _check_splits(splits, capture, run_dir / "splits.json")
     torch.manual_seed(info.get("seed", 0))

@@ -84,7 +84,13 @@ def open_run(run_dir, corpus_dir=None, load_weights: bool = True,
         from pica_mi.capture import Capture
 
         root, names = read_corpus(corpus)
-        check_same_data(info.get("data"), data_signature(Capture.open(root / names[0]), names),
+        recorded = info.get("data")
+        original = info.get("corpus")
+        if recorded is None and isinstance(original, str) and Path(original).exists() and \
+                Path(original).resolve() != root.resolve():      # a run made before "data"
+            first, people = read_corpus(original)
+            recorded = data_signature(Capture.open(first / people[0]), people)
+        check_same_data(recorded, data_signature(Capture.open(root / names[0]), names),
                         root, run_dir / RUN_FILE)
     splits = PVASplits.load(run_dir / "splits.json")
     torch.manual_seed(info.get("seed", 0))
