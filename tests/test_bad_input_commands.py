@@ -102,7 +102,7 @@ COMMANDS: dict[str, list[tuple[str, list[str], str]]] = {
                        "--threads", "0"], "--threads"),
         ("resume nothing", ["fit", "pica", "--out", "{empty}", "--resume"], "{empty}"),
         ("resume other capture", ["fit", "pica", "--out", "{pica}", "--resume", "--capture",
-                                  "{other}"], "{other}"),
+                                  "{other}"], "not the data the run was fitted to"),
     ],
     "eval": [
         ("missing run", ["eval", "{missing}", "--split", "train", "--out", "{missing}.json"],
@@ -120,7 +120,7 @@ COMMANDS: dict[str, list[tuple[str, list[str], str]]] = {
         ("out is a folder", ["eval", "{pica}", "--split", "train", "--out", "{full}"],
          "{full}"),
         ("other capture", ["eval", "{pica}", "--split", "train", "--capture", "{other}",
-                           "--out", "{missing}.json"], "{other}"),
+                           "--out", "{missing}.json"], "not the data the run was fitted to"),
         ("pva views 0", ["eval", "{pva}", "--split", "unseen-identities", "--views", "0",
                          "--out", "{missing}.json"], "--views"),
         ("pva views above the pool", ["eval", "{pva}", "--split", "unseen-identities",
@@ -212,11 +212,13 @@ def world(tmp_path_factory, variant_name) -> World:
     nockpt = Path(shutil.copytree(root / "pica", root / "nockpt"))
     for ckpt in (nockpt / "checkpoints").glob("*.pt"):
         ckpt.unlink()
-    other = Path(shutil.copytree(capture, root / "other"))
+    other = Path(shutil.copytree(capture, root / "other"))   # camera 400000 became 999999
     krt = (other / "KRT").read_text().split("\n")
     first = next(i for i, line in enumerate(krt) if line.strip())
-    krt[first] = "999999"
+    renamed, krt[first] = krt[first].strip(), "999999"
     (other / "KRT").write_text("\n".join(krt))
+    for path in sorted(other.rglob(f"{renamed}*"), key=lambda q: -len(q.parts)):
+        path.rename(path.with_name(path.name.replace(renamed, "999999", 1)))
     plain = root / "plain.txt"
     plain.write_text("plain\n")
     full = root / "full"
