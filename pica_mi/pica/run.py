@@ -21,7 +21,7 @@ from pica_mi.pica.config import PiCAConfig
 from pica_mi.pica.method import PiCAMethod
 from pica_mi.train import Splits, make_splits
 from pica_mi.train.runs import (check_same_data, data_signature, load_newest_weights,
-                                read_run_file)
+                                read_run_file, recorded_data)
 
 RUN_FILE = "pica.json"
 
@@ -80,11 +80,8 @@ def open_run(run_dir, capture_dir=None, load_weights: bool = True) -> PiCAMethod
     if not capture_dir and not isinstance(info.get("capture"), str):
         raise ValueError(f"{run_dir / RUN_FILE}: no 'capture' path (give --capture)")
     capture = Capture.open(capture_dir or info["capture"])
-    recorded = info.get("data")
-    original = info.get("capture")
-    if recorded is None and capture_dir and isinstance(original, str) and Path(original).exists() \
-            and Path(original).resolve() != Path(capture_dir).resolve():
-        recorded = data_signature(Capture.open(original))    # a run made before "data"
+    recorded = recorded_data(info, "capture", capture.root,
+                             lambda path: data_signature(Capture.open(path)))
     check_same_data(recorded, data_signature(capture), capture.root, run_dir / RUN_FILE)
     splits = Splits.load(run_dir / "splits.json")
     _check_splits(splits, capture, run_dir / "splits.json")

@@ -22,7 +22,7 @@ from pica_mi.pva.datamanager import (PVA_SPLITS, PVASplits, corpus_path, make_pv
                                      read_corpus)
 from pica_mi.pva.method import PVAMethod
 from pica_mi.train.runs import (check_same_data, data_signature, load_newest_weights,
-                                read_run_file)
+                                read_run_file, recorded_data)
 
 RUN_FILE = "pva.json"
 
@@ -83,14 +83,12 @@ def open_run(run_dir, corpus_dir=None, load_weights: bool = True,
     if corpus_dir:
         from pica_mi.capture import Capture
 
-        root, names = read_corpus(corpus)
-        recorded = info.get("data")
-        original = info.get("corpus")
-        if recorded is None and isinstance(original, str) and Path(original).exists() and \
-                Path(original).resolve() != root.resolve():      # a run made before "data"
-            first, people = read_corpus(original)
-            recorded = data_signature(Capture.open(first / people[0]), people)
-        check_same_data(recorded, data_signature(Capture.open(root / names[0]), names),
+        def signature(path):
+            root, people = read_corpus(path)
+            return data_signature(Capture.open(root / people[0]), people)
+
+        root = read_corpus(corpus)[0]
+        check_same_data(recorded_data(info, "corpus", root, signature), signature(root),
                         root, run_dir / RUN_FILE)
     splits = PVASplits.load(run_dir / "splits.json")
     torch.manual_seed(info.get("seed", 0))

@@ -58,6 +58,19 @@ def data_signature(capture, identities=None) -> dict:
     return out
 
 
+def recorded_data(info: dict, key: str, data_root, signature_of: Callable) -> dict | None:
+    """The data signature a run file recorded; for a run made before run files recorded one,
+    the signature of the data folder it names (``info[key]``), when that still exists and is
+    not ``data_root`` itself; else None (nothing to compare)."""
+    if isinstance(info.get("data"), dict):
+        return info["data"]
+    original = info.get(key)
+    if isinstance(original, str) and Path(original).exists() and \
+            Path(original).resolve() != Path(data_root).resolve():
+        return signature_of(original)
+    return None
+
+
 def check_same_data(recorded: dict | None, actual: dict, data_path, run_file) -> None:
     """ValueError naming ``data_path`` and what differs when ``actual`` (a
     :func:`data_signature`) is not the data ``recorded`` for the run; extra people in a
