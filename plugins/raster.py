@@ -77,7 +77,7 @@ class RasterIntegrator(mi.ad.integrators.common.ADIntegrator):
             raise ValueError(f"pica_raster: subpixels must be >= 1 and needs pixel_center, got "
                              f"subpixels={self.subpixels}, pixel_center={self.pixel_center}")
         self.shade = props.get("shade", True)
-        self._subrays = None
+        self._subrays = None  # the sub-ray wavefront sample_rays hands to sample
 
     def aov_names(self):
         suffixes = {1: [""], 2: [".u", ".v"], 3: [".x", ".y", ".z"]}
@@ -92,31 +92,40 @@ class RasterIntegrator(mi.ad.integrators.common.ADIntegrator):
         film = sensor.film()
         film_size = film.crop_size()
         spp = sampler.sample_count()
-        idx = dr.arange(mi.UInt32, dr.prod(film_size) * spp) // spp
-        pos = mi.Vector2i()
-        pos.y = idx // film_size[0]
-        pos.x = idx - pos.y * film_size[0]
-        pos += mi.Vector2i(film.crop_offset())
-        pos_f = mi.Vector2f(pos) + 0.5
         # consume the sampler's dimensions as the base class would, keeping seeds comparable
         sampler.next_2d()
-        scale = dr.rcp(mi.ScalarVector2f(film.size()))
+        n = dr.prod(film_size) * spp
+        ray, weight, pos = self._pixel_rays(sensor, n, spp, 1)
+        # sample() runs right after this in the same render: with k x k subpixels it traces
+        # every sub-ray of every pixel as one wavefront, pixel by pixel (k^2 rays in a row)
         k = self.subpixels
-        offsets = [mi.Vector2f(0.0)] if k == 1 else [
-            mi.Vector2f((i + 0.5) / k - 0.5, (j + 0.5) / k - 0.5)
-            for j in range(k) for i in range(k)]
-        rays = []
+        self._subrays = self._pixel_rays(sensor, n, spp, k)[0] if k > 1 else None
+        return ray, weight, pos
+
+    def _pixel_rays(self, sensor, n: int, spp: int, k: int):
+        """Rays through the centres of the k x k sub-cells of each of ``n`` pixel samples
+        (row-major pixels, ``spp`` samples a pixel), k^2 consecutive rays per sample.
+        Returns (ray, weight, pos) of width n k^2; pos is the pixel (x, y)."""
+        film = sensor.film()
+        idx = dr.arange(mi.UInt32, n * k * k)
+        sample = idx // (k * k)
+        pixel = sample // spp
+        pos = mi.Vector2i()
+        pos.y = pixel // film.crop_size()[0]
+        pos.x = pixel - pos.y * film.crop_size()[0]
+        pos += mi.Vector2i(film.crop_offset())
+        pos_f = mi.Vector2f(pos) + 0.5
+        if k > 1:
+            sub = idx - sample * (k * k)
+            j = sub // k
+            pos_f += (mi.Vector2f(mi.Float(sub - j * k), mi.Float(j)) + 0.5) / k - 0.5
         with dr.resume_grad():
-            for off in offsets:
-                rays.append(sensor.sample_ray_differential(
-                    time=sensor.shutter_open(),
-                    sample1=0.0,
-                    sample2=(pos_f + off) * scale,
-                    sample3=mi.Vector2f(0.5),
-                ))
-        # sample() runs right after this in the same render and traces every sub-ray
-        self._subrays = [r for r, _ in rays] if k > 1 else None
-        ray, weight = rays[0]
+            ray, weight = sensor.sample_ray_differential(
+                time=sensor.shutter_open(),
+                sample1=0.0,
+                sample2=pos_f * dr.rcp(mi.ScalarVector2f(film.size())),
+                sample3=mi.Vector2f(0.5),
+            )
         return ray, weight, mi.Vector2f(pos)
 
     def sample(self, mode, scene, sampler, ray, depth=None, δL=None, δaovs=None,
@@ -124,16 +133,46 @@ class RasterIntegrator(mi.ad.integrators.common.ADIntegrator):
         subrays, self._subrays = self._subrays, None
         if subrays is None:
             return self._sample_one(scene, ray, active)
-        L, hit, aovs = None, None, None
-        w = 1.0 / len(subrays)
-        for sub in subrays:
-            L_k, hit_k, aovs_k, _ = self._sample_one(scene, sub, active)
-            if L is None:
-                L, hit, aovs = L_k * w, hit_k, [a * w for a in aovs_k]
-            else:
-                L, hit = L + L_k * w, hit | hit_k
-                aovs = [a + b * w for a, b in zip(aovs, aovs_k)]
-        return L, hit, aovs, None
+        kk = self.subpixels ** 2
+        L, hit, aovs, _ = self._sample_one(scene, subrays, active)
+        hit = dr.select(hit, mi.UInt32(1), mi.UInt32(0))
+        # one kernel for every channel: each block_sum evaluates its input, which would
+        # otherwise trace and shade the wavefront once per channel
+        dr.eval(L, hit, aovs)
+        w = 1.0 / kk
+        L = mi.Spectrum(*[dr.block_sum(L[c], kk) * w for c in range(3)])
+        hit = dr.block_sum(hit, kk) > 0
+        return L, hit, [dr.block_sum(a, kk) * w for a in aovs], None
+
+    def render_differentiable(self, scene, sensor=0, seed: int = 0) -> mi.TensorXf:
+        """The image ``mi.render`` gives, (H, W, 4 + AOV channels), as a Dr.Jit expression
+        of the scene's parameters, in one pass. ``mi.render(scene, params)`` renders a
+        primal image and re-renders it with AD on the way back (its ``render_backward``);
+        the raster path has no light transport to replay, so recording its one primary hit
+        per sub-ray is the cheaper route: back-propagating into the returned tensor (for
+        example through ``dr.wrap``) reaches the parameters directly. Needs
+        ``pixel_center``; ``spp`` samples of a pixel are averaged as the box-filtered film
+        averages them."""
+        if not self.pixel_center:
+            raise ValueError("pica_raster: render_differentiable needs pixel_center=true")
+        if isinstance(sensor, int):
+            sensor = scene.sensors()[sensor]
+        sampler, spp = self.prepare(sensor, seed, 0, self.aov_names())
+        with dr.suspend_grad():
+            ray, weight, _ = self.sample_rays(scene, sensor, sampler)
+        L, hit, aovs, _ = self.sample(dr.ADMode.Primal, scene, sampler, ray,
+                                      active=mi.Bool(True))
+        channels = [L[c] * weight[c] for c in range(3)]
+        channels += [dr.select(hit, mi.Float(1.0), mi.Float(0.0))] + list(aovs)
+        if spp > 1:
+            channels = [dr.block_sum(c, spp) * (1.0 / spp) for c in channels]
+        width, height = sensor.film().crop_size()
+        n = len(channels)
+        image = dr.zeros(mi.Float, width * height * n)
+        idx = dr.arange(mi.UInt32, width * height) * n
+        for c, value in enumerate(channels):
+            dr.scatter(image, value, idx + c)
+        return mi.TensorXf(image, (height, width, n))
 
     def _sample_one(self, scene, ray, active):
         active = mi.Bool(active)

@@ -81,8 +81,8 @@ class PiCARenderer:
         import drjit as dr
         import mitsuba as mi
 
-        self.set_camera(camera, slot)
         target = self.slot(slot)
+        move_perspective_sensor(target.params, camera, self.size)  # updated with the rest below
         target.bsdf.set_to_local(world_to_head)
         render_vertices = vertices_world[self.pos_index_t].contiguous()
         scene, params, key = target.scene, target.params, BSDF_KEY
@@ -96,7 +96,9 @@ class PiCARenderer:
             params[f"{key}.uv_v"] = uv_v
             params[f"{key}.weights"] = mi.Float(weights.array)
             params.update()
-            return mi.render(scene, params, seed=seed)
+            # one recorded pass (see RasterIntegrator.render_differentiable), not mi.render's
+            # primal render plus its re-render on the way back
+            return scene.integrator().render_differentiable(scene, seed=seed)
 
         # dr.wrap converts plain tensors only: pass views of the nn.Parameters
         maps = [t.view_as(t) for t in (decoder.uv_map, decoder.uv_u, decoder.uv_v)]
