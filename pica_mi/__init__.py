@@ -4,16 +4,19 @@
 (checking the LLVM that Dr.Jit found first) and registers the plugins of ``pica_mi.plugins``
 under stable names, so that ``scenes/*.xml`` load with ``mi.load_file``. Where Mitsuba already
 has a variant set when the package is imported, the plugins are registered right away.
+:func:`device` is the torch device of the variant (the GPU Dr.Jit uses under ``cuda_*``
+variants, else the CPU): where models and the tensors handed to Dr.Jit live.
 """
 from __future__ import annotations
 
-from pica_mi.variant import (LLVMVersionError, check_llvm, choose_variant, prefer_system_llvm,
-                             set_variant)
+from pica_mi.variant import (LLVMVersionError, check_llvm, choose_variant, device,
+                             prefer_system_llvm, set_variant)
 
 prefer_system_llvm()
 
 __version__ = "0.1.0"
-__all__ = ["set_variant", "choose_variant", "check_llvm", "LLVMVersionError", "__version__"]
+__all__ = ["set_variant", "choose_variant", "check_llvm", "device", "LLVMVersionError",
+           "__version__"]
 
 
 def _register_if_variant_set() -> None:

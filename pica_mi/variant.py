@@ -1,4 +1,5 @@
-"""Choice of the Mitsuba variant, and the LLVM check that must run before any kernel.
+"""Choice of the Mitsuba variant, the LLVM check that must run before any kernel, and the
+torch device that goes with the variant (:func:`device`).
 
 Dr.Jit 1.5's LLVM backend aborts the process with libLLVM 14-16 ("Cannot select ...
 fminimum"); pica-mi requires 17 or newer and is tested with Debian's ``libllvm19``. With an older
@@ -10,6 +11,7 @@ from __future__ import annotations
 import glob
 import os
 import shutil
+import sys
 
 ENV_VARIANT = "PICA_MI_VARIANT"
 DEFAULT_VARIANT = "llvm_ad_rgb"
@@ -128,3 +130,25 @@ def set_variant(requested: str | None = None) -> str:
 
     register_all()
     return variant
+
+
+def device():
+    """The ``torch.device`` where PyTorch tensors that meet Dr.Jit arrays must live.
+
+    Under a ``cuda_*`` Mitsuba variant, Dr.Jit's arrays are on the GPU its CUDA backend runs on
+    (device 0 unless Dr.Jit says otherwise): ``torch.device("cuda", index)``, so that
+    ``dr.wrap`` hands tensors over without crossing devices. Under any other variant, or none
+    yet, ``torch.device("cpu")``. Cheap: reads the variant and Dr.Jit's device id, launches no
+    kernel.
+    """
+    import torch
+
+    mi = sys.modules.get("mitsuba")
+    variant = mi.variant() if mi is not None else None
+    if not variant or not variant.startswith("cuda_"):
+        return torch.device("cpu")
+    try:
+        index = int(mi.Float().__dlpack_device__()[1])
+    except Exception:  # an older Dr.Jit without the DLPack device query
+        index = 0
+    return torch.device("cuda", index)
