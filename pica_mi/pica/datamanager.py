@@ -23,6 +23,11 @@ class FrameInputs:
     vertices: torch.Tensor      # (V, 3) tracked mesh, mm
     pose: np.ndarray            # (3, 4) head -> world
 
+    def to(self, device) -> FrameInputs:
+        """The same frame with its tensors on ``device``."""
+        return FrameInputs(self.segment, self.frame, self.texture.to(device),
+                           self.position_map.to(device), self.vertices.to(device), self.pose)
+
 
 @dataclass
 class View:
@@ -30,6 +35,12 @@ class View:
     camera_id: str
     image: torch.Tensor         # (H, W, 3) linear RGB
     mask: torch.Tensor          # (H, W) foreground
+
+    def to(self, device) -> View:
+        """The same view with its tensors on ``device`` (the data manager keeps them on the
+        CPU; a step moves its batch once)."""
+        return View(self.frame.to(device), self.camera_id, self.image.to(device),
+                    self.mask.to(device))
 
 
 def region_weights_from_parts(parts: dict, n_vertices: int, high: float, low: float) -> np.ndarray:

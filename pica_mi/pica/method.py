@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import torch
 
+import pica_mi
 from pica_mi.pica.config import PiCAConfig
 from pica_mi.pica.datamanager import PiCADataManager, View, region_weights_from_parts
 from pica_mi.pica.model import PiCAModel
@@ -21,10 +22,14 @@ def _pose_matrices(pose: np.ndarray):
 
 
 class PiCAMethod:
-    """Binds a capture, its splits and a :class:`PiCAConfig` into something the trainer runs."""
+    """Binds a capture, its splits and a :class:`PiCAConfig` into something the trainer runs.
+
+    The model lives on :attr:`device` (:func:`pica_mi.device` when the method is built); the
+    data manager keeps its tensors on the CPU and each step moves its batch there once."""
 
     def __init__(self, capture, splits, cfg: PiCAConfig):
         self.cfg = cfg
+        self.device = pica_mi.device()
         m = cfg.model
         self.data = PiCADataManager(capture, splits, m.position_map_size, m.texture_size)
         frames = self.data.training_frames()
@@ -38,6 +43,7 @@ class PiCAMethod:
         self.model.smoothness = GeometricSmoothness(
             self.data.neutral, self.data.faces, weights, cfg.loss.smooth_gradient,
             cfg.loss.smooth_laplacian, cfg.loss.ema)
+        self.model.to(self.device)
         cam0 = capture.camera(splits.train_cameras[0])
         self.renderer = PiCARenderer(self.data.faces, self.data.uvs, self.data.face_uvs,
                                      self.data.n_vertices, cam0, m.pixel_decoder,
@@ -54,6 +60,7 @@ class PiCAMethod:
                 self.data.background(c)  # fail now, naming the camera, not mid-fit
         self.samples_per_step = cfg.batch_size
         self._last_vertices = None
+        self._backgrounds: dict[str, torch.Tensor] = {}
 
     # ------------------------------------------------------------------ decoding
     def view_direction(self, view: View) -> torch.Tensor:
@@ -61,10 +68,11 @@ class PiCAMethod:
         cam = self.data.capture.camera(view.camera_id)
         R, t = view.frame.pose[:, :3], view.frame.pose[:, 3]
         c = R.T @ (cam.center - t)
-        return torch.tensor(c / np.linalg.norm(c), dtype=torch.float32)
+        return torch.tensor(c / np.linalg.norm(c), dtype=torch.float32, device=self.device)
 
     def decode_views(self, views: list[View], eps: torch.Tensor | None):
-        """Encode the views' frames, sample (or take the mean of) the latent, decode.
+        """Encode the views' frames (their tensors on :attr:`device`), sample (or take the
+        mean of) the latent, decode.
 
         Returns dict with mean, logvar, z (B, 4, 8, 8), G (B, 3, w, w), E (B, 4, w, w) and
         vertices (B, V, 3) (head-local mm)."""
@@ -86,14 +94,15 @@ class PiCAMethod:
         background plate when :attr:`background` is ``"capture"`` and ``camera`` is one of
         the capture's (other cameras, e.g. an orbit, get black)."""
         h2w, w2h = _pose_matrices(view_pose)
-        R = torch.tensor(h2w[:3, :3], dtype=torch.float32)
-        t = torch.tensor(h2w[:3, 3], dtype=torch.float32)
+        R = torch.tensor(h2w[:3, :3], dtype=torch.float32, device=vertices.device)
+        t = torch.tensor(h2w[:3, 3], dtype=torch.float32, device=vertices.device)
         world = vertices @ R.T + t
         img = self.renderer.render(world, E, self.model.pixel_decoder, camera, w2h, seed=seed,
                                    slot=slot)
         if self.background == "capture" and camera.id in self.data.capture.cameras:
-            bg = self.data.background(camera.id)
-            rgb = img[..., :3] + (1.0 - img[..., 3:4]) * bg
+            if camera.id not in self._backgrounds:
+                self._backgrounds[camera.id] = self.data.background(camera.id).to(img.device)
+            rgb = img[..., :3] + (1.0 - img[..., 3:4]) * self._backgrounds[camera.id]
             img = torch.cat([rgb, img[..., 3:]], -1)
         return img
 
@@ -105,6 +114,7 @@ class PiCAMethod:
         eps = torch.from_numpy(rng.standard_normal((len(views), self.cfg.model.latent_channels, 8, 8))
                                .astype(np.float32))
         views, eps = dist.shard(views), dist.shard(eps)
+        views, eps = [v.to(self.device) for v in views], eps.to(self.device)
         out = self.decode_views(views, eps)
         L = self.cfg.loss
         image_loss, sq_err, n_fg = 0.0, 0.0, 0.0
@@ -143,9 +153,9 @@ class PiCAMethod:
         """The avatar decoded from the frame's encoder inputs (latent = posterior mean), seen
         from ``camera_id``: dict of numpy rgb (H, W, 3), alpha (H, W), gt (H, W, 3), mask."""
         view = self.data.view(segment, frame, camera_id)
-        out = self.decode_views([view], None)
+        out = self.decode_views([view.to(self.device)], None)
         img = self.render_view(out["vertices"][0], out["E"][0], view.frame.pose,
-                               self.data.capture.camera(camera_id))
+                               self.data.capture.camera(camera_id)).cpu()
         return {"rgb": img[..., :3].numpy(), "alpha": img[..., 3].numpy(),
                 "gt": view.image.numpy(), "mask": view.mask.numpy()}
 

@@ -52,7 +52,8 @@ def render_run(args, run_dir) -> int:
     keys = [(segment, frame)]
     if args.interpolate:
         keys = [frame_arg(a, cap) for a in args.interpolate]
-    views = [method.data.view(s, f, method.data.splits.train_cameras[0]) for s, f in keys]
+    views = [method.data.view(s, f, method.data.splits.train_cameras[0]).to(method.device)
+             for s, f in keys]
     with torch.no_grad():
         mean, _ = method.model.encode(torch.stack([v.frame.texture for v in views]),
                                       torch.stack([v.frame.position_map for v in views]))
@@ -75,13 +76,14 @@ def render_run(args, run_dir) -> int:
             # the expression decoder is conditioned on this camera's direction
             R, t = pose[:, :3], pose[:, 3]
             d = R.T @ (cam.center - t)
-            vdir = torch.tensor(d / np.linalg.norm(d), dtype=torch.float32)[None]
+            vdir = torch.tensor(d / np.linalg.norm(d), dtype=torch.float32,
+                                device=method.device)[None]
             G, E = method.model.decode(z[None], vdir)
             verts = method.data.mapper.sample(G)[0]
-            img = method.render_view(verts, E[0], pose, cam)
+            img = method.render_view(verts, E[0], pose, cam).cpu()
             a = img[..., 3:4].numpy()
             images.append(img[..., :3].numpy() + (1 - a) * 0.18)
-            meshes.append(verts.numpy())
+            meshes.append(verts.cpu().numpy())
     out = Path(args.out)
     anim = "orbit" if args.orbit else ("interpolation" if args.interpolate else "views")
     written = write_outputs(out, names, images, formats, anim, args.fps)

@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import torch
 
+import pica_mi
 from pica_mi.render.mesh import mitsuba_mesh, split_uv_seams
 from pica_mi.render.sensors import move_perspective_sensor, sensor_dict
 from pica_mi.render.slots import SlotPool
@@ -36,7 +37,7 @@ class PiCARenderer:
                  subpixels: int = 1):
         self.subpixels = int(subpixels)
         self.pos_index, self._r_uvs, self._r_faces = split_uv_seams(faces, face_uvs, uvs)
-        self.pos_index_t = torch.tensor(self.pos_index, dtype=torch.long)
+        self.pos_index_t = torch.tensor(self.pos_index, dtype=torch.long, device=pica_mi.device())
         self.pixel_cfg = pixel_cfg
         self.size = (camera.width, camera.height)
         self._camera0 = camera

@@ -34,7 +34,7 @@ class GeometricSmoothness(nn.Module):
                  lambda_g: float = 1.0, lambda_l: float = 0.1, lambda_mu: float = 1e-4):
         super().__init__()
         v = np.asarray(neutral_mm, np.float64) / MM_PER_M
-        self.laplacian = cotangent_laplacian(v, faces)
+        self.register_buffer("laplacian", cotangent_laplacian(v, faces), persistent=False)
         self.register_buffer("v_mu", torch.tensor(v, dtype=torch.float32))
         self.register_buffer("w_l", torch.tensor(np.asarray(region_weights), dtype=torch.float32))
         self.lambda_g, self.lambda_l, self.lambda_mu = lambda_g, lambda_l, lambda_mu

@@ -42,7 +42,9 @@ class PositionMapper:
         return dilate(pm.astype(np.float32), self.raster.valid, iterations=None)
 
     def sample(self, G: torch.Tensor) -> torch.Tensor:
-        """S(G): (B, 3, w, w) -> (B, V, 3), bilinear at the vertex uvs."""
+        """S(G): (B, 3, w, w) -> (B, V, 3), bilinear at the vertex uvs (on G's device)."""
+        if self.grid.device != G.device:
+            self.grid = self.grid.to(G.device)
         grid = self.grid.expand(G.shape[0], -1, -1, -1)
         out = F.grid_sample(G, grid, mode="bilinear", padding_mode="border", align_corners=False)
         return out[:, :, 0, :].permute(0, 2, 1)
