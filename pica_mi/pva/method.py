@@ -15,6 +15,7 @@ from torch import nn
 from dataclasses import dataclass
 from typing import Callable
 
+import pica_mi
 from pica_mi.pva.config import PVARunConfig
 from pica_mi.pva.datamanager import PVADataManager, Sample
 from pica_mi.pva.networks import BackgroundModel, ColourCorrection, FeatureExtractor, ImageEncoder
@@ -87,13 +88,17 @@ def grid_pixels(rng: np.random.Generator, width: int, height: int, grid: int) ->
 
 
 class PVAMethod:
-    """Binds a corpus, its splits and a :class:`PVARunConfig` into what the trainer runs."""
+    """Binds a corpus, its splits and a :class:`PVARunConfig` into what the trainer runs.
+
+    The model lives on :attr:`device` (:func:`pica_mi.device` when the method is built); the
+    data manager keeps its images on the CPU and a step moves what it uses there once."""
 
     def __init__(self, corpus_dir, splits, cfg: PVARunConfig, progress: bool = True,
                  estimate_backgrounds: bool = True):
         """``estimate_backgrounds=False`` leaves the initial backgrounds at zero (a checkpoint
         about to be loaded holds them)."""
         self.cfg = cfg
+        self.device = pica_mi.device()
         self.data = PVADataManager(corpus_dir, splits)
         if estimate_backgrounds:
             initial, observed = self.data.initial_backgrounds(progress)
@@ -101,7 +106,7 @@ class PVAMethod:
             W, H = self.data.size
             initial = torch.zeros(len(self.data.camera_ids), 3, H, W)
             observed = torch.ones(len(self.data.camera_ids), 1, H, W)
-        self.model = PVAModel(cfg, initial, observed)
+        self.model = PVAModel(cfg, initial, observed).to(self.device)
         cam0 = self.data.cameras[self.data.camera_ids[0]]
         kind = field_kind(cfg.field_kind)
         self._make_field = lambda: kind.field(cfg.field_config)
@@ -121,14 +126,15 @@ class PVAMethod:
     def field_inputs(self, sample: Sample, images: torch.Tensor | None = None,
                      cameras=None, head_pose=None):
         """(differentiable, constant) field inputs from the sample's conditioning views (or
-        given ``images`` (n, 3, H, W) taken by ``cameras`` at ``head_pose``)."""
+        given ``images`` (n, 3, H, W) taken by ``cameras`` at ``head_pose``), the images moved
+        to :attr:`device`."""
         d = self.data
         if images is None:
             images = d.conditioning_images(sample)
             cameras = [d.cameras[c] for c in sample.conditioning]
             head_pose = d.head_pose(sample.identity, sample.segment, sample.frame)
-        return MODEL_KINDS[self.cfg.model].inputs(self.model, images, cameras, head_pose,
-                                                  self.cfg)
+        return MODEL_KINDS[self.cfg.model].inputs(self.model, images.to(self.device), cameras,
+                                                  head_pose, self.cfg)
 
     def render(self, target_camera, head_pose, inputs, pixels=None, seed: int = 0,
                slot: int = 0, camera_index: int | None = None,
@@ -161,7 +167,7 @@ class PVAMethod:
             out = self.render(d.cameras[s.target], pose, self.field_inputs(s), pixels[b],
                               seed=seeds[b], slot=slot, camera_index=d.camera_index[s.target])
             gt = d.image(s.identity, s.segment, s.frame, s.target).reshape(-1, 3)[
-                torch.from_numpy(pixels[b].astype(np.int64))]
+                torch.from_numpy(pixels[b].astype(np.int64))].to(self.device)
             err = (out[:, 0, :3] - gt).pow(2).mean()
             loss = loss + err / len(mine)
             sq += float(err.detach()) / len(mine)
@@ -175,7 +181,7 @@ class PVAMethod:
         d = self.data
         pose = d.head_pose(sample.identity, sample.segment, sample.frame)
         img = self.render(d.cameras[sample.target], pose, self.field_inputs(sample),
-                          seed=seed, camera_index=d.camera_index[sample.target])
+                          seed=seed, camera_index=d.camera_index[sample.target]).cpu()
         gt = d.image(sample.identity, sample.segment, sample.frame, sample.target)
         mask = d.mask(sample.identity, sample.segment, sample.frame, sample.target)
         return {"rgb": img[..., :3].numpy(), "alpha": img[..., 3].numpy(), "gt": gt.numpy(),

@@ -143,5 +143,6 @@ class ColourCorrection(nn.Module):
 
     def forward(self, camera_index: int) -> tuple[torch.Tensor, torch.Tensor]:
         if camera_index == 0:
-            return torch.ones(3), torch.zeros(3)
+            return (torch.ones(3, device=self.log_gain.device),
+                    torch.zeros(3, device=self.log_gain.device))
         return torch.exp(self.log_gain[camera_index - 1]), self.bias_[camera_index - 1]

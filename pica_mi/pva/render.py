@@ -100,6 +100,7 @@ def render_run(args, run_dir) -> int:
             if idx is not None:  # the rig camera's colour correction, over black
                 gain, bias = method.model.colour(idx)
                 img = torch.cat([img[..., :3] * gain + bias * img[..., 3:4], img[..., 3:]], -1)
+            img = img.cpu()
             rgbs.append(img[..., :3].numpy())
             alphas.append(np.repeat(img[..., 3:4].numpy(), 3, -1))
             depths.append(img[..., 4].numpy())

@@ -37,6 +37,6 @@ def encode_torch(x: torch.Tensor, n_frequencies: int, include_input: bool = Fals
     """x (N, D) -> (N, 2 D l [+ D])."""
     parts = [x] if include_input else []
     for f in frequencies(n_frequencies):
-        a = x * torch.tensor(f, dtype=x.dtype)
+        a = x * torch.tensor(f, dtype=x.dtype, device=x.device)
         parts += [torch.sin(a), torch.cos(a)]
     return torch.cat(parts, 1)

@@ -105,8 +105,8 @@ def render_rays_torch(field_fn, origins: torch.Tensor, directions: torch.Tensor,
     w = T * (1 - trans)
     I_rgb = (w[..., None] * rgb).sum(1)
     I_alpha = 1 - T[:, -1] * trans[:, -1]
-    bg = torch.zeros(R, 3) if background is None else background
-    gain = torch.ones(3) if gain is None else gain
-    bias = torch.zeros(3) if bias is None else bias
+    bg = torch.zeros(R, 3, device=u.device) if background is None else background
+    gain = torch.ones(3, device=u.device) if gain is None else gain
+    bias = torch.zeros(3, device=u.device) if bias is None else bias
     L = gain * (I_rgb + (1 - I_alpha)[:, None] * bg) + bias
     return torch.cat([L, I_alpha[:, None]], 1)

@@ -14,6 +14,7 @@ from collections.abc import Callable
 import numpy as np
 import torch
 
+import pica_mi
 from pica_mi.render.sensors import move_perspective_sensor, sensor_dict
 from pica_mi.render.slots import SlotPool
 from pica_mi.volume.cameras import world_to_volume
@@ -76,7 +77,8 @@ class VolumeRenderer:
         ``field_inputs`` torch tensors for the field's differentiable parameters and
         ``constants`` numpy arrays for the others (a field kind's ``inputs``);
         ``background`` (H, W, 3) or (3,); ``gain``, ``bias`` (3,); ``pixels`` flat pixel
-        indices (N,) to render only those (output (N, 1, 4)); ``seed`` the jitter."""
+        indices (N,) to render only those (output (N, 1, 4)); ``seed`` the jitter. Tensors
+        should be on :func:`pica_mi.device` (the defaults are made there), like the output."""
         import drjit as dr
         import mitsuba as mi
 
@@ -87,12 +89,13 @@ class VolumeRenderer:
             params[f"integrator.field.{name}"] = mi.Float(np.asarray(value, np.float32).ravel())
         params["integrator.pixels"] = mi.UInt32(np.zeros(0, np.uint32) if pixels is None else
                                                 np.asarray(pixels, dtype=np.uint32))
+        dev = pica_mi.device()
         if background is None:
-            background = torch.zeros(1, 1, 3)
+            background = torch.zeros(1, 1, 3, device=dev)
         elif background.ndim == 1:
             background = background.reshape(1, 1, 3)
-        gain = torch.ones(3) if gain is None else gain
-        bias = torch.zeros(3) if bias is None else bias
+        gain = torch.ones(3, device=dev) if gain is None else gain
+        bias = torch.zeros(3, device=dev) if bias is None else bias
         names = list(field_inputs)
         kinds = {n: isinstance(params[f"integrator.field.{n}"], mi.TensorXf) for n in names}
         scene = target.scene

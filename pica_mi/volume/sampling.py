@@ -72,7 +72,7 @@ def sample_positions_torch(t0, t1, u):
 
     n = u.shape[1]
     step = ((t1 - t0) / n)[:, None]
-    i = torch.arange(n, dtype=u.dtype)[None]
+    i = torch.arange(n, dtype=u.dtype, device=u.device)[None]
     t = t0[:, None] + (i + u) * step
     t_next = torch.cat([t[:, 1:], t1[:, None]], 1)
     return t, t_next - t
