@@ -92,9 +92,11 @@ def torch_rng_states() -> dict:
 
 
 def set_torch_rng_states(states: dict) -> None:
+    """Restore :func:`torch_rng_states`; CUDA states only where CUDA is (for as many devices
+    as both have), so that a checkpoint of a GPU run resumes on the CPU and back."""
     torch.set_rng_state(states["torch"])
     if "torch_cuda" in states and torch.cuda.is_available():
-        torch.cuda.set_rng_state_all(states["torch_cuda"])
+        torch.cuda.set_rng_state_all(states["torch_cuda"][:torch.cuda.device_count()])
 
 
 # ---------------------------------------------------------------------------- save / load
