@@ -1,6 +1,10 @@
 """The record every benchmark writes with ``--json PATH``: the figures, and what they were
 measured on (commit, machine, threads, variant, date), so that a figure quoted anywhere can
-be traced to the run that made it. ``run_all.py`` collects the records into one table."""
+be traced to the run that made it. ``run_all.py`` collects the records into one table.
+
+Every benchmark runs on the variant :func:`pica_mi.set_variant` picks (``PICA_MI_VARIANT``)
+and puts its PyTorch side on :func:`pica_mi.device`, so a CUDA run compares GPU with GPU;
+:func:`sync` comes before every clock read of work that may still be queued."""
 from __future__ import annotations
 
 import datetime
@@ -31,6 +35,19 @@ def _cpu() -> str:
     except OSError:
         pass
     return platform.processor() or platform.machine()
+
+
+def sync() -> None:
+    """Wait for the work Dr.Jit and, under a CUDA variant, PyTorch have queued (both run
+    asynchronously on a GPU), so that the clock read next times it."""
+    import drjit as dr
+    import torch
+
+    import pica_mi
+
+    dr.sync_thread()
+    if pica_mi.device().type == "cuda":
+        torch.cuda.synchronize()
 
 
 def result_record(name: str, what: str, ours: float, reference: float | None = None,

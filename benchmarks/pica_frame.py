@@ -10,7 +10,7 @@ import argparse
 import time
 
 import numpy as np
-from _result import write_result
+from _result import sync, write_result
 
 
 def main() -> None:
@@ -42,35 +42,40 @@ def main() -> None:
     mapper = PositionMapper(head.faces, head.uvs, head.face_uvs, len(head.vertices), w)
     g_mean = mapper.position_map(head.vertices).transpose(2, 0, 1)
     torch.manual_seed(0)
-    model = PiCAModel(cfg, g_mean, np.zeros((3, T, T)), 1.0, 1.0).eval()
+    dev = pica_mi.device()
+    model = PiCAModel(cfg, g_mean, np.zeros((3, T, T)), 1.0, 1.0).eval().to(dev)
     cam = make_camera("bench", [0, 0, 900.0], [0, 0, 0], args.size, args.size, 20.0)
     renderer = PiCARenderer(head.faces, head.uvs, head.face_uvs, len(head.vertices), cam,
                             cfg.pixel_decoder)
     raster_only = RasterRenderer(head.vertices[renderer.pos_index], renderer_faces(head),
                                  None, [cam], buffers=("mask",))
-    z = torch.randn(1, cfg.latent_channels, 8, 8)
-    vdir = torch.tensor([[0.0, 0.0, 1.0]])
+    z = torch.randn(1, cfg.latent_channels, 8, 8).to(dev)
+    vdir = torch.tensor([[0.0, 0.0, 1.0]], device=dev)
     pose = np.hstack([np.eye(3), np.zeros((3, 1))])
 
     def frame():
+        sync()
         t0 = time.perf_counter()
         with torch.no_grad():
             G, E = model.decode(z, vdir)
+            sync()
             t1 = time.perf_counter()
             verts = mapper.sample(G)[0]
-            world = verts @ torch.tensor(pose[:, :3].T, dtype=torch.float32) + \
-                torch.tensor(pose[:, 3], dtype=torch.float32)
+            world = verts @ torch.tensor(pose[:, :3].T, dtype=torch.float32, device=dev) + \
+                torch.tensor(pose[:, 3], dtype=torch.float32, device=dev)
+            sync()
             t2 = time.perf_counter()
             img = renderer.render(world, E[0], model.pixel_decoder, cam, np.eye(4))
-            dr.sync_thread()
+            sync()
             t3 = time.perf_counter()
-        raster_only.set_vertices(world.numpy()[renderer.pos_index])
+        raster_only.set_vertices(world.cpu().numpy()[renderer.pos_index])
         t4 = time.perf_counter()
         r = raster_only.render(0)
         dr.eval(r)
-        dr.sync_thread()
+        sync()
         t5 = time.perf_counter()
-        return np.array([t1 - t0, t2 - t1, t3 - t2, t5 - t4]), float(img[..., 3].numpy().mean())
+        return np.array([t1 - t0, t2 - t1, t3 - t2, t5 - t4]), \
+            float(img[..., 3].cpu().numpy().mean())
 
     for _ in range(3):
         frame()

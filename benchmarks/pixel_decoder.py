@@ -14,7 +14,7 @@ import json
 import time
 
 import numpy as np
-from _result import result_record
+from _result import result_record, sync
 
 
 def main() -> None:
@@ -45,7 +45,7 @@ def main() -> None:
 
     torch.manual_seed(0)
     cfg = PixelDecoderConfig()
-    params = PixelDecoderParams(cfg)
+    params = PixelDecoderParams(cfg).to(pica_mi.device())
     records = []
     for n in args.points:
         records.append(_measure(n, args, params, cfg, variant))
@@ -61,6 +61,7 @@ def _measure(n, args, params, cfg, variant) -> dict:
     import mitsuba as mi
     import torch
 
+    import pica_mi
     from pica_mi.drjit_util import weights_as_scalars
     from pica_mi.pica.pixel_decoder import _bilinear_torch, evaluate_drjit, evaluate_torch
 
@@ -86,24 +87,27 @@ def _measure(n, args, params, cfg, variant) -> dict:
     dr.eval(p, pos, w_dr)
 
     def run_drjit():
-        flat = mi.Float(params.flat_weights().detach().numpy())
-        maps = [mi.TensorXf(params.uv_map.detach().numpy()),
-                mi.TensorXf(params.uv_u.detach().numpy()),
-                mi.TensorXf(params.uv_v.detach().numpy()), mi.TensorXf(expr_map)]
+        flat = mi.Float(params.flat_weights().detach().cpu().numpy())
+        maps = [mi.TensorXf(params.uv_map.detach().cpu().numpy()),
+                mi.TensorXf(params.uv_u.detach().cpu().numpy()),
+                mi.TensorXf(params.uv_v.detach().cpu().numpy()), mi.TensorXf(expr_map)]
         for a in [flat] + maps:
             dr.enable_grad(a)
         dr.eval(flat, maps)
         scalars = weights_as_scalars(flat)  # the shader computes them when its weights change
+        sync()
         t0 = time.perf_counter()
         rgb = evaluate_drjit(p, pos, maps, flat, shapes, cfg, scalars)
         loss = dr.sum(rgb[0] * w_dr[0] + rgb[1] * w_dr[1] + rgb[2] * w_dr[2])
         dr.backward(loss)
         dr.eval(dr.grad(flat), [dr.grad(m) for m in maps])
-        dr.sync_thread()
+        sync()
         return time.perf_counter() - t0
 
-    tuv, txyz = torch.tensor(uv), torch.tensor(xyz)
-    texpr, tw = torch.tensor(expr_map, requires_grad=True), torch.tensor(w_out)
+    dev = pica_mi.device()
+    tuv, txyz = torch.tensor(uv, device=dev), torch.tensor(xyz, device=dev)
+    texpr = torch.tensor(expr_map, requires_grad=True, device=dev)
+    tw = torch.tensor(w_out, device=dev)
 
     def forward_torch(tuv, txyz, texpr, tw):
         e = _bilinear_torch(texpr, tuv)
@@ -113,8 +117,10 @@ def _measure(n, args, params, cfg, variant) -> dict:
         def run():
             params.zero_grad(set_to_none=True)
             texpr.grad = None
+            sync()
             t0 = time.perf_counter()
             fn(tuv, txyz, texpr, tw).backward()
+            sync()
             return time.perf_counter() - t0
         return run
 

@@ -22,7 +22,7 @@ import os
 import time
 
 import numpy as np
-from _result import write_result
+from _result import sync, write_result
 
 
 def main() -> None:
@@ -79,15 +79,20 @@ def main() -> None:
     params = PixelAlignedParams(cfg)
     with torch.no_grad():
         params.radiance.layers[-1].bias.copy_(torch.tensor([0.0, 0.0, 0.0, 1.0]))
+    dev = pica_mi.device()
+    params.to(dev)
     fs = args.feature_size
-    features = torch.randn(args.views, cfg.feature_channels, fs, fs, requires_grad=True)
-    background = torch.rand(size, size, 3, requires_grad=True)
-    gain = torch.ones(3, requires_grad=True)
-    bias = torch.zeros(3, requires_grad=True)
+
+    def leaf(t):
+        return t.to(dev).requires_grad_()
+
+    features = leaf(torch.randn(args.views, cfg.feature_channels, fs, fs))
+    background = leaf(torch.rand(size, size, 3))
+    gain, bias = leaf(torch.ones(3)), leaf(torch.zeros(3))
     # one ray per cell of a grid over the image, like PVA's 16 x 16 grid per training image
     rng = np.random.default_rng(0)
     pixels = np.sort(rng.choice(size * size, args.rays, replace=False))
-    target_rgb = torch.rand(args.rays, 3)
+    target_rgb = torch.rand(args.rays, 3).to(dev)
     leaves = list(params.parameters()) + [features, background, gain, bias]
 
     renderer = VolumeRenderer(lambda: PixelAlignedField(cfg), volume, target)
@@ -95,24 +100,28 @@ def main() -> None:
     def step_ours():
         for t in leaves:
             t.grad = None
+        sync()
         t0 = time.perf_counter()
         diff, const = pixel_aligned_inputs(params, features, conds, pose, volume)
         img = renderer.render(target, pose, diff, const, background, gain, bias, pixels=pixels,
                               seed=1)
         loss = ((img[:, 0, :3] - target_rgb) ** 2).sum()
+        sync()
         t1 = time.perf_counter()
         loss.backward()
+        sync()
         t2 = time.perf_counter()
         return t1 - t0, t2 - t1
 
     _, const = pixel_aligned_inputs(params, features, conds, pose, volume)
-    proj = torch.tensor(const["projections"]).reshape(args.views, 3, 4)
-    codes = torch.tensor(const["camera_codes"]).reshape(args.views, 7)
+    proj = torch.tensor(const["projections"], device=dev).reshape(args.views, 3, 4)
+    codes = torch.tensor(const["camera_codes"], device=dev).reshape(args.views, 7)
     o, d = camera_rays(target, pose, volume, pixels)
-    o, d = torch.tensor(o, dtype=torch.float32), torch.tensor(d, dtype=torch.float32)
-    u = torch.tensor(jitter_numpy(pixels, args.samples, 1))
+    o = torch.tensor(o, dtype=torch.float32, device=dev)
+    d = torch.tensor(d, dtype=torch.float32, device=dev)
+    u = torch.tensor(jitter_numpy(pixels, args.samples, 1), device=dev)
 
-    pix = torch.as_tensor(pixels)
+    pix = torch.as_tensor(pixels.astype(np.int64), device=dev)
 
     def loss_torch(features, background, gain, bias):
         out = render_rays_torch(
@@ -124,10 +133,13 @@ def main() -> None:
         def step():
             for t in leaves:
                 t.grad = None
+            sync()
             t0 = time.perf_counter()
             loss = fn(features, background, gain, bias)
+            sync()
             t1 = time.perf_counter()
             loss.backward()
+            sync()
             t2 = time.perf_counter()
             return t1 - t0, t2 - t1
         return step

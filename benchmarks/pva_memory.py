@@ -8,7 +8,9 @@ The radiance network is 32 wide (``--hidden``), as in every PVA result.
 
 Each measurement runs in a fresh process: after a warm-up step (which compiles the kernels)
 the peak resident set is reset (``/proc/self/clear_refs``), and the step's peak RSS above the
-RSS before it is reported, with Dr.Jit's own allocation watermark for ours.
+RSS before it is reported, with Dr.Jit's own allocation watermark for ours. Under a CUDA
+variant both run on the GPU (:func:`pica_mi.device`) and the figure compared is device memory:
+PyTorch's peak allocation above the step's start, plus Dr.Jit's watermark for ours.
 
 Usage: python benchmarks/pva_memory.py [--rays 1024] [--samples 64,128,256] [--json PATH]
 """
@@ -66,12 +68,17 @@ def child(kind: str, rays: int, samples: int, hidden: tuple) -> dict:
         return Camera.look_at(name, eye, [0, 0, 0], [0, 1, 0], 34.0, size, size)
 
     target, conds, pose = camera("t", 0.25), [camera("a", -0.6), camera("b", 0.6)], np.eye(4)[:3]
-    params = PixelAlignedParams(cfg)
-    features = torch.randn(2, cfg.feature_channels, 64, 64, requires_grad=True)
-    background = torch.rand(size, size, 3, requires_grad=True)
-    gain, bias = torch.ones(3, requires_grad=True), torch.zeros(3, requires_grad=True)
+    dev = pica_mi.device()
+    params = PixelAlignedParams(cfg).to(dev)
+
+    def leaf(t):
+        return t.to(dev).requires_grad_()
+
+    features = leaf(torch.randn(2, cfg.feature_channels, 64, 64))
+    background = leaf(torch.rand(size, size, 3))
+    gain, bias = leaf(torch.ones(3)), leaf(torch.zeros(3))
     pixels = np.sort(np.random.default_rng(0).choice(size * size, rays, replace=False))
-    goal = torch.rand(rays, 3)
+    goal = torch.rand(rays, 3).to(dev)
 
     if kind == "ours":
         renderer = VolumeRenderer(lambda: PixelAlignedField(cfg), volume, target)
@@ -84,11 +91,13 @@ def child(kind: str, rays: int, samples: int, hidden: tuple) -> dict:
             dr.sync_thread()
     else:
         _, const = pixel_aligned_inputs(params, features, conds, pose, volume)
-        proj = torch.tensor(const["projections"]).reshape(2, 3, 4)
-        codes = torch.tensor(const["camera_codes"]).reshape(2, 7)
+        proj = torch.tensor(const["projections"], device=dev).reshape(2, 3, 4)
+        codes = torch.tensor(const["camera_codes"], device=dev).reshape(2, 7)
         o, d = camera_rays(target, pose, volume, pixels)
-        o, d = torch.tensor(o, dtype=torch.float32), torch.tensor(d, dtype=torch.float32)
-        u = torch.tensor(jitter_numpy(pixels, samples, 1))
+        o = torch.tensor(o, dtype=torch.float32, device=dev)
+        d = torch.tensor(d, dtype=torch.float32, device=dev)
+        u = torch.tensor(jitter_numpy(pixels, samples, 1), device=dev)
+        pix = torch.as_tensor(pixels.astype(np.int64), device=dev)
 
         def field(x, dd):
             return pixel_aligned_field_torch(params, x, dd, features, proj, codes)
@@ -102,23 +111,34 @@ def child(kind: str, rays: int, samples: int, hidden: tuple) -> dict:
 
         def step():
             out = render_rays_torch(field if kind == "torch" else checkpointed,
-                                    o, d, u, background.reshape(-1, 3)[torch.as_tensor(pixels)],
+                                    o, d, u, background.reshape(-1, 3)[pix],
                                     gain, bias)
             ((out[:, :3] - goal) ** 2).sum().backward()
 
+    cuda = dev.type == "cuda"
     step()  # compiles the kernels
     dr.flush_malloc_cache()
     dr.detail.malloc_clear_statistics()
+    if cuda:
+        torch.cuda.synchronize()
+        torch.cuda.reset_peak_memory_stats(dev)
+        torch_base = torch.cuda.memory_allocated(dev)
     Path("/proc/self/clear_refs").write_text("5")
     base = _status_kb("VmRSS")
     step()
     peak = _status_kb("VmHWM")
     import mitsuba as mi
 
-    backend = dr.JitBackend.CUDA if mi.variant().startswith("cuda") else dr.JitBackend.LLVM
+    backend = dr.JitBackend.CUDA if cuda else dr.JitBackend.LLVM
     watermark = dr.detail.malloc_watermark(backend) if kind == "ours" else 0
-    return {"kind": kind, "samples": samples, "rays": rays, "baseline_mb": base / 1024,
-            "step_peak_mb": (peak - base) / 1024, "drjit_watermark_mb": watermark / 2**20}
+    row = {"kind": kind, "samples": samples, "rays": rays, "variant": mi.variant(),
+           "baseline_mb": base / 1024, "step_peak_mb": (peak - base) / 1024,
+           "drjit_watermark_mb": watermark / 2**20}
+    if cuda:
+        torch.cuda.synchronize()
+        torch_peak = torch.cuda.max_memory_allocated(dev) - torch_base
+        row["device_peak_mb"] = (torch_peak + watermark) / 2**20
+    return row
 
 
 def main() -> None:
@@ -152,14 +172,21 @@ def main() -> None:
         o, t, c = by[("ours", n)], by[("torch", n)], by[("torch_checkpointed", n)]
         print(f"  {n:4d}   {o['step_peak_mb']:7.1f} MB ({o['drjit_watermark_mb']:6.1f} MB)"
               f"        {t['step_peak_mb']:7.1f} MB   {c['step_peak_mb']:7.1f} MB")
+    key, memory = ("device_peak_mb", "peak GPU memory") if "device_peak_mb" in rows[0] else \
+        ("step_peak_mb", "peak memory")
+    if key == "device_peak_mb":
+        print("  GPU memory (PyTorch peak above the start + Dr.Jit watermark), MB: " + ", ".join(
+            f"n_s={n}: ours {by[('ours', n)][key]:.1f}, PyTorch {by[('torch', n)][key]:.1f}, "
+            f"checkpointed {by[('torch_checkpointed', n)][key]:.1f}"
+            for n in sorted({r["samples"] for r in rows})))
     n_max = max(r["samples"] for r in rows)
     write_result(args.json, "pva_memory",
-                 f"PVA training step peak memory at n_s={n_max}, {args.rays} rays (ours vs "
+                 f"PVA training step {memory} at n_s={n_max}, {args.rays} rays (ours vs "
                  f"PyTorch with checkpointing)",
-                 by[("ours", n_max)]["step_peak_mb"],
-                 by[("torch_checkpointed", n_max)]["step_peak_mb"], unit="MB",
+                 by[("ours", n_max)][key],
+                 by[("torch_checkpointed", n_max)][key], unit="MB",
                  target="flat in n_s", rows=rows, hidden=args.hidden,
-                 variant=os.environ.get("PICA_MI_VARIANT", "llvm_ad_rgb"))
+                 variant=rows[0]["variant"])
 
 
 if __name__ == "__main__":

@@ -21,7 +21,7 @@ from collections import defaultdict
 from pathlib import Path
 
 import numpy as np
-from _result import result_record
+from _result import result_record, sync
 
 FIT_ARGS = {"pica": [], "pva": ["--hidden", "32", "32", "--heldout-identities", "1",
                                  "--conditioning-pool", "6", "--heldout-cameras", "2"]}
@@ -29,7 +29,7 @@ FIT_ARGS = {"pica": [], "pva": ["--hidden", "32", "32", "--heldout-identities", 
 
 class Timers:
     """Wall time per label of wrapped callables in the current step (nested calls count
-    once, in the outer)."""
+    once, in the outer; queued Dr.Jit and CUDA work is waited for at both ends)."""
 
     def __init__(self):
         self.total = defaultdict(float)
@@ -42,10 +42,12 @@ class Timers:
             if self._depth:
                 return inner(*a, **k)
             self._depth += 1
+            sync()
             t0 = time.perf_counter()
             try:
                 return inner(*a, **k)
             finally:
+                sync()
                 self.total[label] += time.perf_counter() - t0
                 self._depth -= 1
 
@@ -135,16 +137,20 @@ def main() -> None:
 
     def step(k: int) -> dict:
         timers.total.clear()
+        sync()
         t0 = time.perf_counter()
         losses = method.training_step(k, rng)
+        sync()
         t1 = time.perf_counter()
         optimizer.zero_grad(set_to_none=True)
         losses["loss"].backward()
+        sync()
         t2 = time.perf_counter()
         optimizer.step()
         if hasattr(method, "after_step"):
             with torch.no_grad():
                 method.after_step(k)
+        sync()
         t3 = time.perf_counter()
         parts = dict(timers.total)
         parts["forward, other"] = max(t1 - t0 - sum(parts.values()), 0.0)
