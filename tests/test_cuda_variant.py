@@ -102,11 +102,15 @@ _STEP_SCRIPT = textwrap.dedent("""
     args = build_parser().parse_args(["fit", spec.name, "--" + spec.data_option,
                                       str(example["data"]), "--out", str(out), *example["fit"]])
     method = spec.create_run(args, out, spec.new_config(args))
+    dev = pica_mi.device()
+    tensors = [*method.model.parameters(), *method.model.buffers()]
+    assert all(t.device == dev for t in tensors), "the model is not on pica_mi.device()"
     torch.manual_seed(0)
     losses = method.training_step(1, np.random.default_rng(0))
     losses["loss"].backward()
+    assert losses["loss"].device == dev
     grads = [float(p.grad.norm()) for p in method.model.parameters() if p.grad is not None]
-    print(json.dumps({"loss": float(losses["loss"]), "grads": grads,
+    print(json.dumps({"loss": float(losses["loss"]), "grads": grads, "device": str(dev),
                       "example": {**example, "data": str(example["data"])}}))
     """)
 
@@ -129,13 +133,15 @@ def test_pixel_decoder_evaluation_matches_llvm():
 @pytest.mark.parametrize("name", ["pica", "pva"])
 def test_a_training_step_matches_llvm(name, tmp_path):
     """Loss and parameter-gradient norms of one training step, on the method's example data
-    (made once, by the llvm run), on both variants."""
+    (made once, by the llvm run), on both variants; the run the registry builds has its model
+    on ``pica_mi.device()`` (the GPU under CUDA)."""
     import json
 
     import numpy as np
 
     cpu = _json_run(_STEP_SCRIPT, "llvm_ad_rgb", name, tmp_path, "make")
     gpu = _json_run(_STEP_SCRIPT, "cuda_ad_rgb", name, tmp_path, json.dumps(cpu["example"]))
+    assert (cpu["device"], gpu["device"].split(":")[0]) == ("cpu", "cuda")
     assert np.isfinite(cpu["loss"]) and cpu["grads"]
     np.testing.assert_allclose(gpu["loss"], cpu["loss"], rtol=1e-3)
     np.testing.assert_allclose(gpu["grads"], cpu["grads"], rtol=1e-2, atol=1e-7)
