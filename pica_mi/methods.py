@@ -266,6 +266,10 @@ def add_fit_arguments(parser: argparse.ArgumentParser, spec: MethodSpec) -> None
                              "much faster when other jobs share the cores)")
     parser.add_argument("--max-minutes", type=float, default=None,
                         help="stop (with a checkpoint) after this long")
+    parser.add_argument("--lr-schedule", choices=["steps", "time"], default="steps",
+                        help="the learning-rate decay runs over the steps to --iters (default) "
+                             "or over --max-minutes of fitting (ending within the time budget "
+                             "on any machine)")
     parser.add_argument("--checkpoint-every", type=int, default=250)
     parser.add_argument("--keep-checkpoints", type=int, default=3,
                         help="how many of the newest checkpoints to keep")
@@ -289,7 +293,7 @@ def trainer_config(spec: MethodSpec, cfg, args):
                          keep_checkpoints=args.keep_checkpoints,
                          image_every=args.image_every, max_minutes=args.max_minutes,
                          progress=not args.quiet, lr_final=options.get("lr_final", 1.0),
-                         param_groups=options.get("param_groups"))
+                         lr_schedule=args.lr_schedule, param_groups=options.get("param_groups"))
 
 
 # ------------------------------------------------------------------ the one evaluation loop

@@ -8,7 +8,7 @@ cd "$(dirname "$0")/.."
 bash scripts/setup.sh
 OUT=${OUT:-out}
 MINUTES=${FIT_MINUTES:-5}
-ITERS=$((MINUTES * 330))   # about 5.5-6 steps/s on 2 cores (2 x 2 rays per pixel); sets the lr schedule
+ITERS=$((MINUTES * 1200))  # a cap the fit does not reach: the lr decay runs over the minutes
 PM=.venv/bin/pica-mi
 if [ ! -f "$OUT/capture/manifest.json" ]; then
   $PM synth --preset pica --out "$OUT/capture" --overwrite
@@ -18,7 +18,7 @@ if [ -f "$OUT/pica/pica.json" ]; then
   echo "[demo] $OUT/pica holds a fitted avatar already (delete it to fit again)"
 else
   $PM fit pica --capture "$OUT/capture" --out "$OUT/pica" --config small --iters "$ITERS" \
-    --max-minutes "$MINUTES"
+    --max-minutes "$MINUTES" --lr-schedule time
 fi
 for split in heldout-cameras heldout-expressions; do
   $PM eval "$OUT/pica" --split "$split" --out "$OUT/pica/metrics.json" --quiet

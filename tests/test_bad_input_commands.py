@@ -100,6 +100,8 @@ COMMANDS: dict[str, list[tuple[str, list[str], str]]] = {
                                 "--checkpoint-every", "0"], "checkpoint_every"),
         ("threads 0", ["fit", "pica", "--capture", "{capture}", "--out", "{missing}",
                        "--threads", "0"], "--threads"),
+        ("time schedule, no time", ["fit", "pica", "--capture", "{capture}", "--out",
+                                    "{missing}", "--lr-schedule", "time"], "needs max_minutes"),
         ("resume nothing", ["fit", "pica", "--out", "{empty}", "--resume"], "{empty}"),
         ("resume other capture", ["fit", "pica", "--out", "{pica}", "--resume", "--capture",
                                   "{other}"], "not the data the run was fitted to"),

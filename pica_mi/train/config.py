@@ -28,6 +28,10 @@ class TrainerConfig:
         progress: show a tqdm progress bar.
         lr_final: the learning rate decays exponentially from ``lr`` (step 1) to
             ``lr * lr_final`` (step ``iters``); 1.0 keeps it constant.
+        lr_schedule: what the decay runs over: ``"steps"`` (from step 1 to ``iters``) or
+            ``"time"`` (over the first ``max_minutes`` of the run's fitting, counted across
+            resumes, or to ``iters`` if that comes first), so that a fit given a time budget
+            ends its decay within it on any machine. ``"time"`` needs ``max_minutes``.
         param_groups: parameter-name prefix -> learning-rate multiplier, e.g.
             ``{"decoder.": 0.1}``; the longest matching prefix wins, other parameters use
             ``lr``. Every prefix must match at least one trainable parameter.
@@ -47,6 +51,7 @@ class TrainerConfig:
     progress: bool = True
     param_groups: dict[str, float] | None = None
     lr_final: float = 1.0
+    lr_schedule: str = "steps"
 
     def __post_init__(self):
         self.betas = tuple(float(b) for b in self.betas)
@@ -79,6 +84,10 @@ class TrainerConfig:
         need(is_int(self.seed) and self.seed >= 0, f"seed must be an int >= 0, got {self.seed!r}")
         need(self.max_minutes is None or (_finite(self.max_minutes) and self.max_minutes > 0),
              f"max_minutes must be None or > 0, got {self.max_minutes!r}")
+        need(self.lr_schedule in ("steps", "time"),
+             f"lr_schedule must be 'steps' or 'time', got {self.lr_schedule!r}")
+        need(self.lr_schedule != "time" or self.max_minutes is not None,
+             "lr_schedule 'time' needs max_minutes (the time the decay spans)")
         need(isinstance(self.progress, bool), f"progress must be a bool, got {self.progress!r}")
         for prefix, mult in (self.param_groups or {}).items():
             need(_finite(mult) and mult >= 0,

@@ -106,6 +106,8 @@ class Trainer:
         self._group_names: list[list[str]] = []
         self._group_mults: list[float] = []
         self._interrupt = False
+        self._t_fit: float | None = None
+        self._fit_seconds_before = 0.0
 
     # ------------------------------------------------------------------------ optimiser
     def build_optimizer(self) -> torch.optim.Adam:
@@ -136,13 +138,22 @@ class Trainer:
         return torch.optim.Adam(groups, lr=cfg.lr, betas=cfg.betas,
                                 weight_decay=cfg.weight_decay)
 
-    def _lr_at(self, step: int) -> float:
+    def _lr_at(self, step: int, fit_seconds: float = 0.0) -> float:
+        """The learning rate of ``step``, ``fit_seconds`` into the run's fitting."""
         cfg = self.config
         frac = (step - 1) / max(cfg.iters - 1, 1)
+        if cfg.lr_schedule == "time":
+            frac = max(frac, fit_seconds / (60.0 * cfg.max_minutes))
         return cfg.lr * cfg.lr_final ** min(max(frac, 0.0), 1.0)
 
+    def fit_seconds(self) -> float:
+        """Seconds this run has spent fitting: earlier calls to ``fit`` (from the checkpoint
+        resumed) and this one so far."""
+        running = time.monotonic() - self._t_fit if self._t_fit is not None else 0.0
+        return self._fit_seconds_before + running
+
     def _set_lr(self, step: int) -> None:
-        lr = self._lr_at(step)
+        lr = self._lr_at(step, self.fit_seconds())
         for g, mult in zip(self.optimizer.param_groups, self._group_mults):
             g["lr"] = lr * mult
 
@@ -155,6 +166,7 @@ class Trainer:
     # ------------------------------------------------------------------------ state
     def _trainer_extra(self, sums: dict[str, list]) -> dict:
         return {"trainer": {"log_sums": {k: list(v) for k, v in sums.items()},
+                            "fit_seconds": self.fit_seconds(),
                             "param_group_names": self._group_names,
                             "config": json.loads(self.config.to_json())}}
 
@@ -334,7 +346,8 @@ class Trainer:
         sums: dict[str, list] = {k: list(v) for k, v in extra.get("log_sums", {}).items()}
         params = [p for g in self.optimizer.param_groups for p in g["params"]]
         last_saved = self.step if found is not None else -1
-        t_fit = time.monotonic()
+        self._fit_seconds_before = float(extra.get("fit_seconds", 0.0))
+        t_fit = self._t_fit = time.monotonic()
         busy_s, busy_steps = 0.0, 0
         phase, snapshot = "done", None
         self._interrupt = False

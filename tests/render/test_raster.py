@@ -239,3 +239,47 @@ def test_projective_mask_has_silhouette_gradients(variant):
             a1 = area(P); P[i, k] -= 2e-3
             fd[i, k] = (a1 - area(P)) / 2e-3
     np.testing.assert_allclose(grad[:, :2], fd[:, :2], rtol=0.15, atol=0.05 * np.abs(fd).max())
+
+
+@pytest.mark.parametrize("subpixels", [1, 2])
+def test_one_pass_render_matches_mi_render_and_its_gradients(variant, subpixels):
+    """``render_differentiable`` (what PiCA trains with) gives mi.render's image, and the same
+    vertex and shader gradients as mi.render's replayed backward."""
+    import drjit as dr
+    import mitsuba as mi
+    from pica_mi.render.mesh import mitsuba_mesh
+    from pica_mi.render.sensors import sensor_dict
+
+    tex = np.random.default_rng(1).uniform(0.2, 0.8, size=(8, 8, 3)).astype(np.float32)
+    bsdf = {"type": "diffuse", "reflectance": {"type": "bitmap", "bitmap": mi.Bitmap(tex),
+                                               "filter_type": "bilinear", "raw": True}}
+    scene = mi.load_dict({
+        "type": "scene",
+        "integrator": {"type": "pica_raster", "buffers": "mask,uv", "subpixels": subpixels},
+        "mesh": mitsuba_mesh("mesh", QUAD_P, QUAD_F, QUAD_UV, bsdf=bsdf),
+        "sensor": sensor_dict(CAMERAS["rotated"]),
+    })
+    params = mi.traverse(scene)
+    keys = ["mesh.vertex_positions",
+            [k for k in params.keys() if k.endswith("reflectance.data")][0]]
+    w = mi.TensorXf(np.random.default_rng(3).normal(size=(40, 48, 7)).astype(np.float32))
+    results = []
+    for one_pass in (False, True):
+        for k in keys:
+            dr.enable_grad(params[k])
+        params.update()
+        img = (scene.integrator().render_differentiable(scene, seed=0) if one_pass
+               else mi.render(scene, params, seed=0))
+        dr.backward(dr.sum(w * img))
+        results.append([np.array(img)] + [np.array(dr.grad(params[k])) for k in keys])
+        for k in keys:
+            dr.disable_grad(params[k])
+    (img_a, *grads_a), (img_b, *grads_b) = results
+    assert img_a.shape == img_b.shape == (40, 48, 7)
+    assert img_a[..., 4].max() == 1.0 and 0 < img_a[..., 4].mean() < 1
+    if subpixels > 1:  # fractional coverage along the edges
+        assert ((img_a[..., 4] > 0.01) & (img_a[..., 4] < 0.99)).any()
+    np.testing.assert_allclose(img_b, img_a, atol=1e-5)
+    for ga, gb in zip(grads_a, grads_b):
+        assert np.abs(ga).max() > 1e-3
+        np.testing.assert_allclose(gb, ga, rtol=1e-4, atol=1e-4 * np.abs(ga).max())

@@ -261,3 +261,32 @@ def test_learning_rate_decays_exponentially_and_resumes_exactly(tmp_path):
     assert_same_state(straight.method.model, resumed.method.model, atol=1e-6)
     with pytest.raises(ValueError, match="lr_final"):
         TrainerConfig(lr_final=0.0)
+
+
+def test_time_schedule_decays_over_the_time_budget_across_resumes(tmp_path):
+    """``lr_schedule="time"``: the decay spans max_minutes of the run's fitting (or iters, if
+    that comes first), and the fitting time so far travels in the checkpoint."""
+    with pytest.raises(ValueError, match="needs max_minutes"):
+        cfg(lr_schedule="time")
+    with pytest.raises(ValueError, match="lr_schedule"):
+        cfg(lr_schedule="epochs")
+    t = Trainer(tmp_path / "a", ToyMethod(seed=1),
+                cfg(iters=1000, lr_final=0.01, lr_schedule="time", max_minutes=2.0))
+    assert t._lr_at(1, fit_seconds=0.0) == pytest.approx(1e-2)
+    assert t._lr_at(1, fit_seconds=60.0) == pytest.approx(1e-2 * 0.01 ** 0.5)
+    assert t._lr_at(1, fit_seconds=600.0) == pytest.approx(1e-4)
+    assert t._lr_at(1000, fit_seconds=0.0) == pytest.approx(1e-4)  # iters came first
+    steps = Trainer(tmp_path / "b", ToyMethod(seed=1), cfg(iters=1000, lr_final=0.01))
+    assert steps._lr_at(1, fit_seconds=600.0) == pytest.approx(1e-2)  # "steps" ignores time
+
+    t.config.iters = 8
+    t.fit()
+    first = t.fit_seconds()
+    saved = load_checkpoint(CheckpointDir(tmp_path / "a" / "checkpoints").list()[-1][1])
+    assert 0 < saved["extra"]["trainer"]["fit_seconds"] <= first
+    resumed = Trainer(tmp_path / "a", ToyMethod(seed=1),
+                      cfg(iters=12, lr_final=0.01, lr_schedule="time", max_minutes=2.0))
+    resumed.fit(resume=True)
+    assert resumed._fit_seconds_before == pytest.approx(saved["extra"]["trainer"]["fit_seconds"])
+    assert resumed.fit_seconds() > resumed._fit_seconds_before
+    assert TrainerConfig.from_json(resumed.config.to_json()).lr_schedule == "time"
