@@ -163,6 +163,36 @@ class Capture:
         self._topology_info: tuple[Path, int] | None = None
         self._topology_done = False
         self._frame_sets = {s: set(f) for s, f in self.segments.items()}
+        self._camera_frames = self._read_camera_frames(self.manifest)
+
+    def _read_camera_frames(self, manifest: dict) -> dict[str, dict[str, set[str]]]:
+        """The manifest's ``camera_frames``: ``{camera: {segment: [frame, ...]}}`` for
+        cameras that see only some frames (the off-view cameras of a talking-head capture);
+        CaptureError when it is not of that form or names an unknown camera."""
+        spec = manifest.get("camera_frames") if isinstance(manifest, dict) else None
+        if spec is None:
+            return {}
+        where = self.root / "manifest.json"
+        if not isinstance(spec, dict):
+            raise CaptureError(where, "camera_frames must be {camera: {segment: [frame, ...]}}")
+        out: dict[str, dict[str, set[str]]] = {}
+        for cam, segs in spec.items():
+            if cam not in self.cameras:
+                raise CaptureError(where, f"camera_frames names camera {cam!r}, not in the "
+                                          "capture's cameras")
+            if not isinstance(segs, dict) or not all(isinstance(v, list) for v in segs.values()):
+                raise CaptureError(where, f"camera_frames[{cam!r}] must be {{segment: [frame, "
+                                          "...]}}")
+            out[cam] = {seg: {frame_id(f) for f in frames} for seg, frames in segs.items()}
+        return out
+
+    def expects_view(self, segment: str, frame: str | int, cam: str) -> bool:
+        """Whether camera ``cam`` is meant to have an image of the frame: every camera sees
+        every frame, except those the manifest's ``camera_frames`` lists, which see only the
+        frames listed there. Presence checks (:meth:`summary`, :meth:`validate`) count only
+        expected views."""
+        only = self._camera_frames.get(cam)
+        return only is None or frame_id(frame) in only.get(segment, ())
 
     #: the default of :meth:`open`'s ``allow_outside_paths`` (the command line's
     #: ``--allow-outside-paths`` sets it for the command it runs)
@@ -471,6 +501,8 @@ class Capture:
         present = total = 0
         for seg, f in self.frames():
             for cam in self.cameras:
+                if not self.expects_view(seg, f, cam):
+                    continue
                 total += 1
                 present += self.has_file(path_of(seg, f, cam))
         return present, total - present
@@ -519,10 +551,12 @@ class Capture:
         problems = list(self._extra_problems())
         for seg, frames in self.segments.items():
             for cam in self.cameras:
-                missing = [f for f in frames if not self.has_file(self.image_path(seg, f, cam))]
+                missing = [f for f in frames if self.expects_view(seg, f, cam)
+                           and not self.has_file(self.image_path(seg, f, cam))]
                 if missing:
+                    expected = sum(self.expects_view(seg, f, cam) for f in frames)
                     problems.append(f"segment {seg!r} camera {cam!r}: {len(missing)} of "
-                                    f"{len(frames)} images missing (first: "
+                                    f"{expected} images missing (first: "
                                     f"{self.image_path(seg, missing[0], cam) or missing[0]})")
             no_view = [f for f in frames
                        if not any(self.has_file(self.image_path(seg, f, c)) for c in self.cameras)]
