@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
 # Installs what pica-mi needs on a Debian/Ubuntu machine: the system libLLVM that Dr.Jit's
-# LLVM backend uses, and a virtual environment (.venv) with the pinned packages of
+# LLVM backend uses, espeak-ng (the speech of the talking-head synthetic captures), and a
+# virtual environment (.venv) with the pinned packages of
 # requirements-ci.txt (CPU torch) and pica-mi itself in editable mode. Safe to re-run.
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -18,6 +19,18 @@ if [ "$need_llvm" = 1 ]; then
   [ "$(id -u)" -ne 0 ] && SUDO="sudo"
   $SUDO apt-get update -qq
   DEBIAN_FRONTEND=noninteractive $SUDO apt-get install -y -qq libllvm19
+fi
+
+need_espeak=1
+for f in /usr/lib/*-linux-gnu/libespeak-ng.so.1 /usr/lib/libespeak-ng.so.1; do
+  [ -e "$f" ] && need_espeak=0
+done
+if [ "$need_espeak" = 1 ]; then
+  echo "[setup] installing espeak-ng (speech of the talking-head preset; provides libespeak-ng)"
+  SUDO=""
+  [ "$(id -u)" -ne 0 ] && SUDO="sudo"
+  $SUDO apt-get update -qq
+  DEBIAN_FRONTEND=noninteractive $SUDO apt-get install -y -qq espeak-ng
 fi
 
 if ! "$PY" -c 'import venv, ensurepip' 2>/dev/null; then

@@ -1,4 +1,5 @@
-"""``pica-mi synth``: render a synthetic multi-view (or monocular) face capture."""
+"""``pica-mi synth``: render a synthetic multi-view (or monocular) face capture, or a talking
+head speaking to one camera (``--preset talking-head``)."""
 from __future__ import annotations
 
 import time
@@ -8,11 +9,16 @@ def add_parser(sub) -> None:
     p = sub.add_parser("synth", help="render a synthetic capture (Multiface layout)",
                        description=__doc__)
     p.add_argument("--out", required=True, help="output folder (created)")
-    p.add_argument("--preset", default="pica", choices=["pica", "pva", "monocular"],
+    p.add_argument("--preset", default="pica",
+                   choices=["pica", "pva", "monocular", "talking-head"],
                    help="pica: one person, 8 expression segments; pva: several people; "
-                        "monocular: one camera, a talking-head sequence (default: pica)")
+                        "monocular: one camera, a talking-head sequence; talking-head: the "
+                        "ICT-FaceKit head speaking espeak-ng sentences at 25 fps, a training "
+                        "clip and test clips with off-view ground truth (default: pica)")
     p.add_argument("--head", default=None,
-                   help="'procedural' (built in, default) or a path to an ICT-FaceKit npz/folder")
+                   help="'procedural' (built in; the default but for talking-head), 'ict' "
+                        "(the ICT-FaceKit head of shared/assets, or $PICA_MI_ICT; the "
+                        "talking-head default) or a path to an ICT-FaceKit npz/folder")
     p.add_argument("--cameras", type=int, default=None, dest="n_cameras",
                    help="number of cameras (default 40)")
     p.add_argument("--size", type=int, default=None, help="image width and height (default 128)")
@@ -28,6 +34,24 @@ def add_parser(sub) -> None:
                    help="per-person hair shells over the scalp: bobs, side volume, buns "
                         "(default: off)")
     p.add_argument("--seed", type=int, default=None)
+    th = p.add_argument_group("talking-head preset")
+    th.add_argument("--sentences", default=None,
+                    help="text file, one sentence a line (default: the built-in script); the "
+                         "test clips take theirs from the end of the list")
+    th.add_argument("--voice", default=None,
+                    help="espeak-ng voice of the training and first test clips (default en-us)")
+    th.add_argument("--rate", type=int, default=None, help="its words per minute (default 160)")
+    th.add_argument("--test-voice", default=None,
+                    help="voice of the last test clip (default en+f3)")
+    th.add_argument("--test-rate", type=int, default=None,
+                    help="its words per minute (default 130)")
+    th.add_argument("--train-seconds", type=float, default=None,
+                    help="length of the training clip, about (default 30)")
+    th.add_argument("--test-clips", type=int, default=None, help="number of test clips (default 3)")
+    th.add_argument("--test-seconds", type=float, default=None,
+                    help="length of each test clip, about (default 3)")
+    th.add_argument("--offview-every", type=int, default=None,
+                    help="render every k-th test frame from the off-view cameras too (default 4)")
     p.add_argument("--jobs", type=int, default=1,
                    help="people rendered at once, each in a process of its own (a corpus "
                         "only; the same images as one job; default 1)")
@@ -54,9 +78,23 @@ def run(args) -> int:
                                ("--size", args.size, 8), ("--spp", args.spp, 1),
                                ("--identities", args.n_identities, 1),
                                ("--frames", args.frames_per_segment, 1),
-                               ("--seed", args.seed, 0)):
+                               ("--seed", args.seed, 0), ("--test-clips", args.test_clips, 0),
+                               ("--offview-every", args.offview_every, 1)):
         if value is not None and value < least:
             raise ValueError(f"{flag} must be >= {least}, got {value}")
+    for flag, value in (("--train-seconds", args.train_seconds),
+                        ("--test-seconds", args.test_seconds)):
+        if value is not None and not value > 0:
+            raise ValueError(f"{flag} must be positive, got {value}")
+    th_flags = {"sentences": args.sentences, "voice": args.voice, "rate": args.rate,
+                "test_voice": args.test_voice, "test_rate": args.test_rate,
+                "train_seconds": args.train_seconds, "test_clips": args.test_clips,
+                "test_seconds": args.test_seconds, "offview_every": args.offview_every}
+    given = [k for k, v in th_flags.items() if v is not None]
+    if given and args.preset != "talking-head":
+        raise ValueError(f"--{given[0].replace('_', '-')} is an option of --preset talking-head")
+    if args.sentences is not None:
+        th_flags["sentences"] = str(Path(args.sentences).expanduser().resolve())
     if args.size is not None and args.size > 8192:
         raise ValueError(f"--size must be at most 8192, got {args.size}")
     if out.exists() and any(out.iterdir()) and not (args.overwrite or args.resume):
@@ -66,10 +104,19 @@ def run(args) -> int:
                  height=args.size, spp=args.spp, n_identities=args.n_identities,
                  frames_per_segment=args.frames_per_segment, seed=args.seed,
                  styles=None if args.styles is None else args.styles == "on",
-                 hair_volume=None if args.hair_volume is None else args.hair_volume == "on")
+                 hair_volume=None if args.hair_volume is None else args.hair_volume == "on",
+                 **th_flags)
     pica_mi.set_variant(args.variant)
     t0 = time.time()
     synthesize(cfg, out, progress=not args.quiet, jobs=args.jobs, resume=args.resume)
+    if cfg.talking_head:
+        import json
+
+        clips = json.loads((out / "manifest.json").read_text())["clips"]
+        print(f"wrote {out} (talking-head: {len(clips)} clips, "
+              f"{sum(c['duration'] for c in clips.values()):.1f} s at {cfg.fps:g} fps, "
+              f"{cfg.width}x{cfg.height}) in {time.time() - t0:.1f} s")
+        return 0
     print(f"wrote {out} ({cfg.preset}: {cfg.n_identities} identit"
           f"{'y' if cfg.n_identities == 1 else 'ies'}, {cfg.n_cameras} cameras, "
           f"{cfg.width}x{cfg.height}) in {time.time() - t0:.1f} s")

@@ -5,6 +5,8 @@ and the coarse tracking mesh.
 :func:`load_head` takes a spec string or path:
 
 * ``"procedural"`` or ``"procedural:<resolution>"`` -> :func:`procedural_head`;
+* ``"ict"`` -> the ICT-FaceKit folder :func:`ict_default_path` (``$PICA_MI_ICT``, else
+  ``shared/assets/ict-facekit`` beside the project's checkout);
 * a folder holding ``ict_facekit.npz`` -> :func:`load_ict_npz`; a folder holding
   ``generic_neutral_mesh.obj(.gz)`` -> :func:`import_ict_folder`;
 * an ``.npz`` file: the package format (:meth:`HeadModel.load_npz`, recognised by its
@@ -21,8 +23,21 @@ from .procedural import procedural_head
 
 __all__ = [
     "HeadModel", "REQUIRED_LANDMARKS", "load_ict_npz", "import_ict_folder", "procedural_head",
-    "coarse_mesh", "CoarseMapping", "load_head",
+    "coarse_mesh", "CoarseMapping", "load_head", "ict_default_path",
 ]
+
+ICT_ENV = "PICA_MI_ICT"
+
+
+def ict_default_path() -> Path:
+    """Where the ``"ict"`` head spec looks: ``$PICA_MI_ICT`` when set, else
+    ``shared/assets/ict-facekit`` in the folder beside the project's checkout."""
+    import os
+
+    env = os.environ.get(ICT_ENV, "").strip()
+    if env:
+        return Path(env).expanduser()
+    return Path(__file__).resolve().parents[3] / "shared" / "assets" / "ict-facekit"
 
 
 def load_head(spec: str | Path) -> HeadModel:
@@ -31,6 +46,12 @@ def load_head(spec: str | Path) -> HeadModel:
     if s == "procedural" or s.startswith("procedural:"):
         res = s.partition(":")[2]
         return procedural_head(int(res)) if res else procedural_head()
+    if s == "ict":
+        path = ict_default_path()
+        if not (path / "ict_facekit.npz").is_file():
+            raise FileNotFoundError(f"{path}: no ICT-FaceKit head (ict_facekit.npz) there; set "
+                                    f"${ICT_ENV} or give the head's folder")
+        return load_ict_npz(path)
     path = Path(spec).expanduser()
     if path.is_dir():
         if (path / "ict_facekit.npz").is_file():

@@ -134,6 +134,10 @@ def synthesize(cfg: SynthConfig, out: str | Path, progress: bool = True, jobs: i
     interrupted run of the same configuration that are complete (their ``manifest.json``
     written last) and renders the rest; a person found half-written is rendered over."""
     out = Path(out)
+    if cfg.talking_head:
+        from pica_mi.synth.talking_head import synthesize_talking_head
+
+        return synthesize_talking_head(cfg, out, progress=progress, resume=resume)
     if cfg.n_cameras < 1 or cfg.width < 8 or cfg.height < 8 or cfg.spp < 1:
         raise ValueError("synth needs at least 1 camera, 8x8 pixels and 1 sample per pixel")
     if cfg.n_identities < 1 or cfg.frames_per_segment < 1 or not cfg.segments:

@@ -41,6 +41,19 @@ class SynthConfig:
     styles: bool = False  # per-person facial hair, fringes, make-up, skin marks
     hair_volume: bool = False  # per-person hair shells over the scalp (pica_mi.synth.hair)
     seed: int = 0
+    # talking-head preset (pica_mi.synth.talking_head): speech clips, one camera, off-views
+    talking_head: bool = False
+    fps: float = 25.0
+    voice: str = "en-us"  # espeak-ng voice of the training clip and the first test clips
+    rate: int = 160  # words per minute
+    test_voice: str = "en+f3"  # the last test clip's voice and rate
+    test_rate: int = 130
+    sentences: str | None = None  # a text file, one sentence a line; None: the built-in script
+    train_seconds: float = 30.0
+    test_clips: int = 3
+    test_seconds: float = 3.0
+    offview_every: int = 4  # every k-th test frame is also rendered from the off-view cameras
+    turn_deg: float = 15.0  # the occasional larger head turn: 2/3 to 4/3 of this, in yaw
 
     def to_json(self) -> dict:
         return asdict(self)
@@ -54,7 +67,9 @@ def preset(name: str, **overrides) -> SynthConfig:
     """``pica`` (one person, 8 expression segments, 40 cameras), ``pva`` (several people, a
     few expressions each, with per-person styles: :mod:`pica_mi.synth.styles`; hair volumes,
     :mod:`pica_mi.synth.hair`, are an option), ``monocular``
-    (one moving camera, a talking-head sequence)."""
+    (one moving camera, a talking-head sequence), ``talking-head`` (the ICT-FaceKit head
+    speaking espeak-ng sentences to one camera, 25 fps, a training clip and test clips with
+    off-view ground truth: :mod:`pica_mi.synth.talking_head`)."""
     if name == "pica":
         cfg = SynthConfig(preset="pica")
     elif name == "pva":
@@ -64,8 +79,13 @@ def preset(name: str, **overrides) -> SynthConfig:
         cfg = SynthConfig(preset="monocular", n_cameras=1, monocular=True,
                           segments={"S001_talking": {}}, frames_per_segment=48,
                           head_motion_deg=6.0)
+    elif name == "talking-head":
+        cfg = SynthConfig(preset="talking-head", head="ict", n_cameras=1, monocular=True,
+                          talking_head=True, width=256, height=256, spp=4, segments={},
+                          frames_per_segment=1, head_motion_deg=3.0, head_motion_mm=3.0)
     else:
-        raise ValueError(f"unknown synth preset '{name}'; choose pica, pva or monocular")
+        raise ValueError(f"unknown synth preset '{name}'; choose pica, pva, monocular or "
+                         "talking-head")
     for k, v in overrides.items():
         if v is None:
             continue
