@@ -1,0 +1,96 @@
+"""Wall time of ``pica-mi synth --preset talking-head`` on a short clip, extrapolated to the
+40-second capture of the preset's defaults (a 30 s training clip and three test clips of
+about 3.3 s, off-view ground truth on every 4th test frame: about 1,000 frames and 1,300
+images at 256x256).
+
+The short capture is a training clip and one test clip of one short sentence each (about
+2 s of video together). Rendering (Mitsuba) is timed per image, the rest (speech, head
+shapes, the scene update, texture unwrapping, files, previews, start-up) per frame; the
+40-second estimate is ``images * per_image + frames * per_frame`` with the start-up counted
+in every frame (an over-estimate). Process CPU time is reported next to wall time: on
+shared cores, CPU time / cores is what the run would take on idle ones.
+
+Usage: python benchmarks/synth_talking_head.py [--size 256] [--spp N] [--out DIR] [--json F]
+"""
+from __future__ import annotations
+
+import argparse
+import os
+import tempfile
+import time
+from pathlib import Path
+
+from _result import write_result
+
+SENTENCES = ("Five big pumpkins.", "Move the mirror.", "Ruth sells fish.")
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--out", default=None)
+    ap.add_argument("--size", type=int, default=256)
+    ap.add_argument("--spp", type=int, default=None)
+    ap.add_argument("--json", default=None, help="also write the result here")
+    args = ap.parse_args()
+
+    import pica_mi
+    from pica_mi.synth import capture_stage
+    from pica_mi.synth.capture_stage import synthesize
+    from pica_mi.synth.presets import preset
+
+    variant = pica_mi.set_variant()
+    root = Path(args.out or tempfile.mkdtemp(prefix="pica-mi-talking-head-"))
+    root.mkdir(parents=True, exist_ok=True)
+    text = root / "sentences.txt"
+    text.write_text("\n".join(SENTENCES) + "\n")
+    cfg = preset("talking-head", width=args.size, height=args.size, spp=args.spp,
+                 sentences=str(text), train_seconds=0.5, test_clips=1, test_seconds=0.5)
+    timing = {"render": 0.0, "images": 0}
+    render = capture_stage.CaptureStage.render
+
+    def timed(self, *a, **kw):
+        t = time.perf_counter()
+        try:
+            return render(self, *a, **kw)
+        finally:
+            timing["render"] += time.perf_counter() - t
+            timing["images"] += 1
+
+    capture_stage.CaptureStage.render = timed
+    out = root / "capture"
+    t0, c0 = time.perf_counter(), time.process_time()
+    try:
+        synthesize(cfg, out, progress=True)
+    finally:
+        capture_stage.CaptureStage.render = render
+    wall, cpu = time.perf_counter() - t0, time.process_time() - c0
+
+    import json
+
+    manifest = json.loads((out / "manifest.json").read_text())
+    frames = sum(c["num_frames"] for c in manifest["clips"].values())
+    video_s = sum(c["duration"] for c in manifest["clips"].values())
+    per_image = timing["render"] / timing["images"]
+    per_frame = (wall - timing["render"]) / frames
+    # the preset's defaults: 30 s training, 3 test clips of ~3.3 s, off-views every 4th
+    train_frames, test_frames = 30 * 25, 10 * 25
+    images_40 = train_frames + test_frames + 5 * (test_frames // 4 + 3)
+    estimate = images_40 * per_image + (train_frames + test_frames) * per_frame
+    cores = os.cpu_count() or 1
+    print(f"variant {variant}, {cores} cores: {frames} frames ({video_s:.2f} s of video), "
+          f"{timing['images']} images of {cfg.width}x{cfg.height} at {cfg.spp} spp in "
+          f"{wall:.1f} s wall, {cpu:.1f} s CPU ({cpu / wall:.2f} cores busy)")
+    print(f"  {1000 * per_image:.0f} ms per image rendered, {1000 * per_frame:.0f} ms per frame "
+          f"for everything else (start-up included)")
+    print(f"  40-second capture ({images_40} images, {train_frames + test_frames} frames): "
+          f"about {estimate / 60:.1f} min at this machine's speed now; "
+          f"{estimate * cpu / wall / cores / 60:.1f} min on {cores} idle cores")
+    write_result(args.json, "synth_talking_head", f"talking-head synth, 40 s at "
+                 f"{cfg.width}x{cfg.height}, {cfg.spp} spp (extrapolated)", estimate,
+                 unit="s", variant=variant, per_image_ms=1000 * per_image,
+                 per_frame_ms=1000 * per_frame, measured_frames=frames,
+                 measured_wall_s=wall, measured_cpu_s=cpu)
+
+
+if __name__ == "__main__":
+    main()
