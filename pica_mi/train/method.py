@@ -30,7 +30,8 @@ class Method(Protocol):
     Attributes:
         model: every trainable parameter and every persistent buffer (checkpointed with
             ``state_dict``); the trainer builds one Adam optimiser over its parameters.
-        samples_per_step: work per step for the throughput figure (images, rays, ...); > 0.
+        samples_per_step: work per step for the throughput figure (images, rays, ...) of the
+            whole step: under data parallelism, of the global batch, not a process's slice; > 0.
     """
 
     model: torch.nn.Module

@@ -352,9 +352,11 @@ class Trainer:
         phase, snapshot = "done", None
         self._interrupt = False
         previous_handler = self._install_sigint()
-        bar = tqdm(total=cfg.iters, initial=min(self.step, cfg.iters),
-                   disable=not (cfg.progress and main),
-                   desc=type(method).__name__, dynamic_ncols=True, unit="step")
+        by_time = cfg.lr_schedule == "time"  # the bar shows the time budget, not the steps
+        bar = tqdm(total=round(60 * cfg.max_minutes) if by_time else cfg.iters,
+                   initial=0 if by_time else min(self.step, cfg.iters),
+                   disable=not (cfg.progress and main), desc=type(method).__name__,
+                   dynamic_ncols=True, unit="s" if by_time else "step")
 
         def save_if_new() -> Path | None:
             nonlocal last_saved
@@ -406,20 +408,24 @@ class Trainer:
                     acc = sums.setdefault(k, [0.0, 0])
                     acc[0] += v
                     acc[1] += 1
-                bar.update(1)
+                if by_time:
+                    bar.update(min(round(time.monotonic() - t_fit), bar.total) - bar.n)
+                else:
+                    bar.update(1)
 
                 last = s == cfg.iters
                 out_of_time = dist.any_true(cfg.max_minutes is not None and
                                             time.monotonic() - t_fit > 60.0 * cfg.max_minutes)
                 self._interrupt = dist.any_true(self._interrupt)
                 if s % cfg.log_every == 0 or last or out_of_time:
-                    sps = (method.samples_per_step * dist.world_size() * busy_steps / busy_s
+                    sps = (method.samples_per_step * busy_steps / busy_s
                            if busy_s > 0 else None)
                     means = {k: t / n for k, (t, n) in sums.items()}
                     last_record = (logger.log(s, means, sps) if logger is not None
                                    else {"step": s, "samples_per_s": sps, **means})
                     sums, busy_s, busy_steps = {}, 0.0, 0
-                    bar.set_postfix(loss=f"{last_record['loss']:.4g}"
+                    bar.set_postfix(**({"step": s} if by_time else {}),
+                                    loss=f"{last_record['loss']:.4g}"
                                     if last_record.get("loss") is not None else "nan",
                                     samples_per_s=f"{sps:.4g}" if sps else "-", refresh=False)
                 if s % cfg.checkpoint_every == 0 or last or out_of_time or self._interrupt:
