@@ -17,7 +17,15 @@ UVs: ICT uses UDIM tiles side by side along u (tile 0 face, 1 back of head/neck 
 sockets, 2 gums and tongue, 3 teeth, 4/5 lacrimal fluid, 6 eyelashes; eyeballs and eye
 occlusion overlap the face in tile 0). :func:`pack_udim_uvs` packs them into [0, 1]: the first
 tile at scale 0.75 in the top-left corner ([0, 0.75] x [0.25, 1]), the others at scale 0.25 in the
-right column (top to bottom) and then the bottom row (left to right).
+right column (top to bottom) and then the bottom row (left to right). Each eyeball then gets a
+square of its own in the free corner ([0.75, 0.875] x [0.0625, 0.1875] the left eye, the next
+0.125 along u the right one), so that no texel is shared by two surfaces (the face tile is
+covered by each eyeball's chart as well as by the face, and one texel cannot be both).
+
+Faces: ICT's transparent helper shells (``eye_occlusion_*``, ``eye_blend_*``,
+``lacrimal_fluid_*``: alpha-blended darkening and wetness layers of real-time engines) are
+left out of ``faces``; drawn as opaque surfaces they would cover the eyes. Their vertices stay
+(the blendshapes keep ICT's vertex order).
 
 Parts: the 17 ICT parts by vertex range (``face``, ``head_and_neck``, ``mouth_socket``,
 ``eye_socket_left``, ...), plus semantic parts derived by documented rules (head frame, mm):
@@ -72,6 +80,9 @@ ICT_PARTS = (
     ("eyelashes_left", 25351, 26035), ("eyelashes_right", 26035, 26719),
 )
 SKIN_PARTS = ("face", "head_and_neck")
+#: transparent helper shells of ICT, left out of the faces (module docstring)
+HELPER_SHELLS = ("eye_occlusion_left", "eye_occlusion_right", "eye_blend_left",
+                 "eye_blend_right", "lacrimal_fluid_left", "lacrimal_fluid_right")
 _IBUG = {"chin": 8, "brow_R": 19, "brow_L": 24, "nose_tip": 30, "mouth_corner_R": 48,
          "mouth_corner_L": 54}
 _NEUTRAL_STEM = "generic_neutral_mesh"
@@ -106,6 +117,35 @@ def pack_udim_uvs(uvs: np.ndarray, face_uvs: np.ndarray) -> np.ndarray:
         m = tid == t
         out[m] = np.array([x0, y0]) + s * local[m]
     return np.clip(out, 0, 1).astype(np.float32)
+
+
+EYE_SQUARES = {"eyeball_left": (0.75, 0.0625), "eyeball_right": (0.875, 0.0625)}
+EYE_SQUARE_SIZE = 0.125
+
+
+def separate_eyeball_uvs(uvs: np.ndarray, faces: np.ndarray, face_uvs: np.ndarray,
+                         parts: dict[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+    """Moves each eyeball's uv chart into its own square (:data:`EYE_SQUARES`), scaled
+    uniformly to fit. uv entries an eyeball shares with other faces are copied first.
+    Returns the new (T', 2) uvs and (F, 3) face_uvs."""
+    uvs, face_uvs = np.array(uvs, np.float32), np.array(face_uvs)
+    for part, (x0, y0) in EYE_SQUARES.items():
+        if part not in parts:
+            continue
+        on = np.isin(faces[:, 0], parts[part])
+        idx = np.unique(face_uvs[on])
+        shared = np.intersect1d(idx, np.unique(face_uvs[~on]))
+        if shared.size:
+            copy = np.arange(len(uvs), len(uvs) + shared.size)
+            remap = dict(zip(shared.tolist(), copy.tolist()))
+            uvs = np.concatenate([uvs, uvs[shared]])
+            face_uvs[on] = np.vectorize(lambda k: remap.get(k, k))(face_uvs[on])
+            idx = np.unique(face_uvs[on])
+        lo, hi = uvs[idx].min(0), uvs[idx].max(0)
+        scale = 0.98 * EYE_SQUARE_SIZE / max(float((hi - lo).max()), 1e-9)
+        centre = np.array([x0, y0]) + EYE_SQUARE_SIZE / 2
+        uvs[idx] = centre + (uvs[idx] - (lo + hi) / 2) * scale
+    return uvs, face_uvs
 
 
 def _ict_parts(nv: int) -> dict[str, np.ndarray]:
@@ -277,10 +317,14 @@ def _build(name: str, vertices_cm: np.ndarray, faces: np.ndarray, uvs: np.ndarra
         lm = _json_landmarks(v.astype(np.float64), parts, info)
     else:
         lm = geometric_ict_landmarks(v, faces, parts)
+    uvs = pack_udim_uvs(uvs, face_uvs)
     if ict_topology:
         parts = {**parts, **_semantic_parts(v.astype(np.float64), parts, lm)}
+        opaque = ~np.isin(faces[:, 0], np.concatenate([parts[p] for p in HELPER_SHELLS]))
+        faces, face_uvs = faces[opaque], face_uvs[opaque]
+        uvs, face_uvs = separate_eyeball_uvs(uvs, faces, face_uvs, parts)
     head = HeadModel(
-        name=name, vertices=v, faces=faces, uvs=pack_udim_uvs(uvs, face_uvs), face_uvs=face_uvs,
+        name=name, vertices=v, faces=faces, uvs=uvs, face_uvs=face_uvs,
         identity_names=identity_names, identity_deltas=_to_mm(identity_cm),
         expression_names=expression_names, expression_deltas=_to_mm(expression_cm),
         parts=parts, landmarks=lm, units="mm",

@@ -15,7 +15,7 @@ def test_npz_shapes_units_and_frame(ict_head, ict_dir):
     h = ict_head
     assert h.units == "mm"
     assert h.vertices.shape == (26719, 3) and h.vertices.dtype == np.float32
-    assert h.faces.shape == (52220, 3) and h.faces.dtype == np.int32
+    assert h.faces.shape == (52220 - 1224, 3) and h.faces.dtype == np.int32  # no helper shells
     assert h.face_uvs.shape == h.faces.shape and h.uvs.shape == (28911, 2)
     assert h.uvs.min() >= 0 and h.uvs.max() <= 1            # UDIM tiles packed into [0, 1]
     assert h.expression_deltas.shape == (57, 26719, 3) and h.expression_deltas.dtype == np.float32
@@ -114,3 +114,27 @@ def test_obj_folder_without_neutral(tmp_path):
 def test_load_head_finds_ict(ict_dir):
     h = load_head(ict_dir / "ict_facekit.npz")
     assert h.name == "ict" and h.num_vertices == 26719
+
+
+def test_no_two_surfaces_share_texels_and_helper_shells_are_not_drawn(ict_head):
+    """The face tile is the face's alone (each eyeball has a square of its own), and ICT's
+    transparent helper shells have no faces (they would hide the eyes)."""
+    from pica_mi.head.ict import HELPER_SHELLS, ICT_PARTS
+    from pica_mi.head.uvmap import rasterize_uv
+
+    faces, uvs, face_uvs = (np.asarray(a) for a in (ict_head.faces, ict_head.uvs,
+                                                    ict_head.face_uvs))
+    ranges = {n: (a, b) for n, a, b in ICT_PARTS}
+    for shell in HELPER_SHELLS:
+        a, b = ranges[shell]
+        assert not ((faces >= a) & (faces < b)).any(), shell
+    cover = {}
+    for name in ("face", "head_and_neck", "eyeball_left", "eyeball_right", "teeth"):
+        a, b = ranges[name]
+        on = (faces[:, 0] >= a) & (faces[:, 0] < b)
+        cover[name] = rasterize_uv(uvs, face_uvs[on], 128).valid
+        assert cover[name].sum() > 20, name
+    names = list(cover)
+    for i, x in enumerate(names):
+        for y in names[i + 1:]:
+            assert (cover[x] & cover[y]).sum() <= 5, (x, y)
