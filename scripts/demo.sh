@@ -17,7 +17,7 @@ $PM info "$OUT/capture"
 if [ -f "$OUT/pica/pica.json" ]; then
   echo "[demo] $OUT/pica holds a fitted avatar already (delete it to fit again)"
 else
-  $PM fit pica --capture "$OUT/capture" --out "$OUT/pica" --config small --iters "$ITERS" \
+  $PM fit pica --capture "$OUT/capture" --out "$OUT/pica" --config small --batch 1 --iters "$ITERS" \
     --max-minutes "$MINUTES" --lr-schedule time
 fi
 for split in heldout-cameras heldout-expressions; do
