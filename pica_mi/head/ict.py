@@ -17,7 +17,11 @@ UVs: ICT uses UDIM tiles side by side along u (tile 0 face, 1 back of head/neck 
 sockets, 2 gums and tongue, 3 teeth, 4/5 lacrimal fluid, 6 eyelashes; eyeballs and eye
 occlusion overlap the face in tile 0). :func:`pack_udim_uvs` packs them into [0, 1]: the first
 tile at scale 0.75 in the top-left corner ([0, 0.75] x [0.25, 1]), the others at scale 0.25 in the
-right column (top to bottom) and then the bottom row (left to right).
+right column (top to bottom) and then the bottom row (left to right). The eye surfaces that
+ICT lays over the face tile (``eyeball_*``, ``eye_blend_*``, ``eye_occlusion_*``) are then
+moved, as they are, into the free bottom-row slot ([0.5, 0.75] x [0, 0.25], at scale 0.25 of
+the face tile's 0.75): painted over the face's texels, they scattered iris and sclera colour
+across the skin.
 
 Parts: the 17 ICT parts by vertex range (``face``, ``head_and_neck``, ``mouth_socket``,
 ``eye_socket_left``, ...), plus semantic parts derived by documented rules (head frame, mm):
@@ -106,6 +110,33 @@ def pack_udim_uvs(uvs: np.ndarray, face_uvs: np.ndarray) -> np.ndarray:
         m = tid == t
         out[m] = np.array([x0, y0]) + s * local[m]
     return np.clip(out, 0, 1).astype(np.float32)
+
+
+_EYE_CHART_PARTS = ("eyeball_left", "eyeball_right", "eye_blend_left", "eye_blend_right",
+                    "eye_occlusion_left", "eye_occlusion_right")
+_EYE_SLOT = (0.5, 0.0)  # the bottom-row slot that pack_udim_uvs leaves free for 7 tiles
+
+
+def _separate_eye_charts(uvs: np.ndarray, face_uvs: np.ndarray, faces: np.ndarray,
+                         parts: dict[str, np.ndarray]) -> np.ndarray:
+    """Packed uvs with the eye charts that overlap the face tile moved to :data:`_EYE_SLOT`
+    (module docstring); uvs shared with other surfaces, or a layout that is not ICT's seven
+    tiles, are left as they are."""
+    if not all(p in parts for p in _EYE_CHART_PARTS):
+        return uvs
+    vmask = np.zeros(int(faces.max()) + 1, bool)
+    for p in _EYE_CHART_PARTS:
+        vmask[parts[p]] = True
+    fmask = vmask[faces].all(axis=1)
+    eye_uv = np.unique(face_uvs[fmask])
+    if eye_uv.size == 0 or np.intersect1d(eye_uv, face_uvs[~fmask]).size:
+        return uvs
+    tile = uvs[eye_uv]
+    if tile[:, 0].max() > 0.75 or tile[:, 1].min() < 0.25:
+        return uvs
+    uvs = uvs.copy()
+    uvs[eye_uv] = np.asarray(_EYE_SLOT, np.float32) + (tile - np.array([0.0, 0.25])) / 3.0
+    return uvs.astype(np.float32)
 
 
 def _ict_parts(nv: int) -> dict[str, np.ndarray]:
@@ -279,8 +310,11 @@ def _build(name: str, vertices_cm: np.ndarray, faces: np.ndarray, uvs: np.ndarra
         lm = geometric_ict_landmarks(v, faces, parts)
     if ict_topology:
         parts = {**parts, **_semantic_parts(v.astype(np.float64), parts, lm)}
+    packed = pack_udim_uvs(uvs, face_uvs)
+    if ict_topology:
+        packed = _separate_eye_charts(packed, face_uvs, faces, parts)
     head = HeadModel(
-        name=name, vertices=v, faces=faces, uvs=pack_udim_uvs(uvs, face_uvs), face_uvs=face_uvs,
+        name=name, vertices=v, faces=faces, uvs=packed, face_uvs=face_uvs,
         identity_names=identity_names, identity_deltas=_to_mm(identity_cm),
         expression_names=expression_names, expression_deltas=_to_mm(expression_cm),
         parts=parts, landmarks=lm, units="mm",

@@ -114,3 +114,20 @@ def test_obj_folder_without_neutral(tmp_path):
 def test_load_head_finds_ict(ict_dir):
     h = load_head(ict_dir / "ict_facekit.npz")
     assert h.name == "ict" and h.num_vertices == 26719
+
+
+def test_eye_charts_have_their_own_uv_space(ict_head):
+    """The eye surfaces ICT lays over the face tile are moved to the free bottom-row slot, so
+    no eyeball, eye-blend or eye-occlusion texel is painted over the face's skin."""
+    from pica_mi.head.uvmap import rasterize_uv
+
+    eyes = ict_head.part_face_mask(["eyeball_left", "eyeball_right", "eye_blend_left",
+                                    "eye_blend_right", "eye_occlusion_left",
+                                    "eye_occlusion_right"])
+    uv = ict_head.uvs[ict_head.face_uvs[eyes]]
+    assert uv[..., 0].min() >= 0.5 - 1e-6 and uv[..., 0].max() <= 0.75 + 1e-6
+    assert uv[..., 1].min() >= -1e-6 and uv[..., 1].max() <= 0.25 + 1e-6
+    skin = ict_head.part_face_mask(["face", "head_and_neck"])
+    on_skin = rasterize_uv(ict_head.uvs, ict_head.face_uvs[skin], 256).valid
+    on_eyes = rasterize_uv(ict_head.uvs, ict_head.face_uvs[eyes], 256).valid
+    assert on_eyes.sum() > 100 and (on_skin & on_eyes).sum() < 0.002 * on_skin.sum()
