@@ -45,10 +45,14 @@ if [ ! -x "$VENV/bin/python" ]; then
   "$PY" -m venv "$VENV"
 fi
 stamp="$VENV/.pica-mi-installed"
-if [ ! -f "$stamp" ] || [ requirements-ci.txt -nt "$stamp" ] || [ pyproject.toml -nt "$stamp" ]; then
-  echo "[setup] installing Python packages (requirements-ci.txt)"
+if [ ! -f "$stamp" ] || [ requirements-ci.txt -nt "$stamp" ] || [ pyproject.toml -nt "$stamp" ] \
+   || [ requirements-track.txt -nt "$stamp" ]; then
+  echo "[setup] installing Python packages (requirements-ci.txt, requirements-track.txt)"
   "$VENV/bin/python" -m pip install -q --upgrade pip
   "$VENV/bin/python" -m pip install -q -r requirements-ci.txt
+  # MediaPipe (pica-mi track) without its dependencies: its protobuf<5 clashes with
+  # TensorBoard's; what else it needs is in requirements-ci.txt
+  "$VENV/bin/python" -m pip install -q --no-deps -r requirements-track.txt
   "$VENV/bin/python" -m pip install -q --no-deps -e .
   touch "$stamp"
 fi

@@ -41,7 +41,7 @@ from pica_mi.io import atomic_path
 
 __all__ = ["SAMPLE_RATE", "N_FFT", "WIN_LENGTH", "HOP_LENGTH", "N_MELS", "CONTEXT",
            "read_wav", "write_wav", "mel_filterbank", "log_mel", "frame_features",
-           "feature_description"]
+           "feature_description", "clip_audio"]
 
 SAMPLE_RATE = 16000
 N_FFT = 512
@@ -159,3 +159,28 @@ def feature_description(fps: float = 25.0) -> dict:
             "n_mels": N_MELS, "fmin": 0.0, "fmax": SAMPLE_RATE / 2, "mel_scale": "slaney",
             "mel_norm": "slaney", "log": "10*log10(max(mel, 1e-10))", "context": CONTEXT,
             "frame_centre": "mel frame round(i / fps * 100) for video frame i", "fps": fps}
+
+
+def clip_audio(root: str | os.PathLike, segment: str) -> tuple[np.ndarray, int]:
+    """The audio of a capture's clip (``manifest.json``'s ``clips.<segment>.audio``, else
+    ``audio/<segment>.wav``) for audio-driven training. A clip tracked from a video without
+    sound has ``audio: null``: CaptureError saying so, in one line."""
+    import json
+
+    root = Path(root)
+    rel = f"audio/{segment}.wav"
+    try:
+        clips = json.loads((root / "manifest.json").read_text(encoding="utf-8")).get("clips")
+    except (OSError, UnicodeDecodeError, ValueError, AttributeError):
+        clips = None
+    if isinstance(clips, dict) and isinstance(clips.get(segment), dict) \
+            and "audio" in clips[segment]:
+        rel = clips[segment]["audio"]
+        if rel is None:
+            raise CaptureError(root, f"clip {segment!r} has no audio (its video had no sound "
+                                     "track); audio-driven training needs a clip with audio")
+    path = root / rel
+    if not path.is_file():
+        raise CaptureError(path, f"clip {segment!r} has no audio file; audio-driven training "
+                                 "needs one")
+    return read_wav(path)

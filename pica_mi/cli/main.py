@@ -9,10 +9,11 @@ import argparse
 import sys
 
 from pica_mi.cli import (assets_cmd, eval_cmd, fit_cmd, info_cmd, render_cmd, report_cmd,
-                         synth_cmd)
+                         synth_cmd, track_cmd)
 
 COMMANDS = {
     "synth": synth_cmd,
+    "track": track_cmd,
     "info": info_cmd,
     "fit": fit_cmd,
     "eval": eval_cmd,
