@@ -34,6 +34,8 @@ class World:
     pose8: Path       # a head-pose text file of 2 rows (8 numbers)
     pose_image: Path  # a conditioning image of the PVA corpus
     pose_camera: str  # its camera
+    noface: Path      # a short video of noise (no face), with no audio
+    empty_video: Path  # a 0-byte .mp4
 
     def fill(self, text: str) -> str:
         return text.format(**{k: str(v) for k, v in self.__dict__.items()})
@@ -60,6 +62,18 @@ COMMANDS: dict[str, list[tuple[str, list[str], str]]] = {
                                          "{missing}", "--test-clips", "-1"], "--test-clips"),
         ("talking-head option elsewhere", ["synth", "--out", "{missing}", "--rate", "150"],
          "--rate"),
+    ],
+    "track": [
+        ("missing video", ["track", "{missing}.mp4", "--out", "{missing}"], "{missing}.mp4"),
+        ("not a video", ["track", "{plain}", "--out", "{missing}"], "{plain}"),
+        ("zero-length video", ["track", "{empty_video}", "--out", "{missing}"],
+         "{empty_video}"),
+        ("no face", ["track", "{noface}", "--out", "{missing}", "--quiet"], "{noface}"),
+        ("focal 0", ["track", "{noface}", "--out", "{missing}", "--focal", "0"], "--focal"),
+        ("smooth -1", ["track", "{noface}", "--out", "{missing}", "--smooth", "-1"],
+         "--smooth"),
+        ("out not empty", ["track", "{noface}", "--out", "{full}"], "{full}"),
+        ("out is a file", ["track", "{noface}", "--out", "{plain}"], "{plain}"),
     ],
     "info": [
         ("missing", ["info", "{missing}"], "{missing}"),
@@ -240,11 +254,28 @@ def world(tmp_path_factory, variant_name) -> World:
     empty.mkdir()
     pose8 = root / "pose8.txt"
     pose8.write_text("1 0 0 0\n0 1 0 0\n")
+    noface = root / "noface.mp4"
+    _noise_video(noface)
+    empty_video = root / "empty.mp4"
+    empty_video.write_bytes(b"")
     person = sorted(p for p in corpus.iterdir() if p.is_dir())[0]
     pose_image = sorted((person / "images").rglob("*.png"))[0]
     return World(root, capture, corpus, root / "pica", root / "pva", broken, nockpt, other,
                  plain, full, empty, root / "missing", pose8, pose_image,
-                 pose_image.parent.name)
+                 pose_image.parent.name, noface, empty_video)
+
+
+def _noise_video(path: Path, frames: int = 6, size: int = 96) -> None:
+    import imageio_ffmpeg
+    import numpy as np
+
+    rng = np.random.default_rng(0)
+    gen = imageio_ffmpeg.write_frames(str(path), (size, size), fps=25, macro_block_size=1,
+                                      ffmpeg_log_level="error")
+    gen.send(None)
+    for _ in range(frames):
+        gen.send(rng.integers(0, 256, (size, size, 3), dtype=np.uint8))
+    gen.close()
 
 
 #: table entries that test one command of the README in two situations
