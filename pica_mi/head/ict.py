@@ -18,9 +18,11 @@ sockets, 2 gums and tongue, 3 teeth, 4/5 lacrimal fluid, 6 eyelashes; eyeballs a
 occlusion overlap the face in tile 0). :func:`pack_udim_uvs` packs them into [0, 1]: the first
 tile at scale 0.75 in the top-left corner ([0, 0.75] x [0.25, 1]), the others at scale 0.25 in the
 right column (top to bottom) and then the bottom row (left to right). Each eyeball then gets a
-square of its own in the free corner ([0.75, 0.875] x [0.0625, 0.1875] the left eye, the next
-0.125 along u the right one), so that no texel is shared by two surfaces (the face tile is
-covered by each eyeball's chart as well as by the face, and one texel cannot be both).
+square of its own in the bottom-row slot that ICT's seven tiles leave free ([0.5, 0.625] x
+[0.0625, 0.1875] the left eye, the next 0.125 along u the right one), so that no texel is
+shared by two surfaces: each eyeball's chart covers most of the face tile, and painted there
+it scattered iris and sclera colour across the skin (a face detector found no face in such
+renders).
 
 Faces: ICT's transparent helper shells (``eye_occlusion_*``, ``eye_blend_*``,
 ``lacrimal_fluid_*``: alpha-blended darkening and wetness layers of real-time engines) are
@@ -119,7 +121,7 @@ def pack_udim_uvs(uvs: np.ndarray, face_uvs: np.ndarray) -> np.ndarray:
     return np.clip(out, 0, 1).astype(np.float32)
 
 
-EYE_SQUARES = {"eyeball_left": (0.75, 0.0625), "eyeball_right": (0.875, 0.0625)}
+EYE_SQUARES = {"eyeball_left": (0.5, 0.0625), "eyeball_right": (0.625, 0.0625)}
 EYE_SQUARE_SIZE = 0.125
 
 

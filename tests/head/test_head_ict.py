@@ -138,3 +138,18 @@ def test_no_two_surfaces_share_texels_and_helper_shells_are_not_drawn(ict_head):
     for i, x in enumerate(names):
         for y in names[i + 1:]:
             assert (cover[x] & cover[y]).sum() <= 5, (x, y)
+def test_eye_charts_have_their_own_uv_space(ict_head):
+    """The eye surfaces ICT lays over the face tile are moved to the free bottom-row slot, so
+    no eyeball, eye-blend or eye-occlusion texel is painted over the face's skin."""
+    from pica_mi.head.uvmap import rasterize_uv
+
+    eyes = ict_head.part_face_mask(["eyeball_left", "eyeball_right", "eye_blend_left",
+                                    "eye_blend_right", "eye_occlusion_left",
+                                    "eye_occlusion_right"])
+    uv = ict_head.uvs[ict_head.face_uvs[eyes]]
+    assert uv[..., 0].min() >= 0.5 - 1e-6 and uv[..., 0].max() <= 0.75 + 1e-6
+    assert uv[..., 1].min() >= -1e-6 and uv[..., 1].max() <= 0.25 + 1e-6
+    skin = ict_head.part_face_mask(["face", "head_and_neck"])
+    on_skin = rasterize_uv(ict_head.uvs, ict_head.face_uvs[skin], 256).valid
+    on_eyes = rasterize_uv(ict_head.uvs, ict_head.face_uvs[eyes], 256).valid
+    assert on_eyes.sum() > 100 and (on_skin & on_eyes).sum() < 0.002 * on_skin.sum()
