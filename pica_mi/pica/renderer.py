@@ -97,13 +97,17 @@ class PiCARenderer:
             params[f"{key}.uv_v"] = uv_v
             params[f"{key}.weights"] = mi.Float(weights.array)
             params.update()
+            if not differentiable:
+                return mi.render(scene, params, seed=seed)
             # one recorded pass (see RasterIntegrator.render_differentiable), not mi.render's
             # primal render plus its re-render on the way back
             return scene.integrator().render_differentiable(scene, seed=seed)
 
         # dr.wrap converts plain tensors only: pass views of the nn.Parameters
         maps = [t.view_as(t) for t in (decoder.uv_map, decoder.uv_u, decoder.uv_v)]
-        img = _render(render_vertices, expression_map.permute(1, 2, 0).contiguous(), *maps,
-                      decoder.flat_weights())
+        inputs = [render_vertices, expression_map.permute(1, 2, 0).contiguous(), *maps,
+                  decoder.flat_weights()]
+        differentiable = torch.is_grad_enabled() and any(t.requires_grad for t in inputs)
+        img = _render(*inputs)
         # the film's alpha is 1 wherever any sub-ray hit; the mask buffer is the coverage
         return torch.cat([img[..., :3], img[..., 4:5], img[..., 4:5]], -1)
