@@ -23,7 +23,7 @@ def main() -> None:
     args = ap.parse_args()
 
     import pica_mi
-    from pica_mi.synth.capture_stage import synthesize
+    from pica_mi.synth.synthesize import synthesize
     from pica_mi.synth.presets import preset
 
     variant = pica_mi.set_variant()

@@ -35,7 +35,7 @@ def main() -> None:
 
     import pica_mi
     from pica_mi.synth import capture_stage
-    from pica_mi.synth.capture_stage import synthesize
+    from pica_mi.synth.synthesize import synthesize
     from pica_mi.synth.presets import preset
 
     variant = pica_mi.set_variant()

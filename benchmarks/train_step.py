@@ -55,7 +55,7 @@ class Timers:
 
 
 def _data(method: str, folder: Path, size: int) -> Path:
-    from pica_mi.synth.capture_stage import synthesize
+    from pica_mi.synth.synthesize import synthesize
     from pica_mi.synth.presets import preset
 
     target = folder / f"{method}_{size}"

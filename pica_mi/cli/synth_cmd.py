@@ -68,7 +68,7 @@ def run(args) -> int:
     from pathlib import Path
 
     import pica_mi
-    from pica_mi.synth.capture_stage import synthesize
+    from pica_mi.synth.synthesize import synthesize
     from pica_mi.synth.presets import preset
 
     from pica_mi.io import check_output_folder

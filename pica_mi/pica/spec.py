@@ -82,7 +82,7 @@ def example(folder) -> dict:
     """A 6-camera, 40 x 40 capture and the arguments of a 3-step fit (the chain test)."""
     from pathlib import Path
 
-    from pica_mi.synth.capture_stage import synthesize
+    from pica_mi.synth.synthesize import synthesize
     from pica_mi.synth.presets import preset
 
     cfg = preset("pica", n_cameras=6, width=40, height=40, spp=2, frames_per_segment=1,

@@ -219,7 +219,7 @@ def report(args) -> int:
 
 def example(folder) -> dict:
     """A 3-person, 8-camera, 24 x 24 corpus and the arguments of a 2-step fit."""
-    from pica_mi.synth.capture_stage import synthesize
+    from pica_mi.synth.synthesize import synthesize
     from pica_mi.synth.presets import preset
 
     cfg = preset("pva", n_identities=3, n_cameras=8, width=24, height=24, spp=2,

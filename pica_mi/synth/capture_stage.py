@@ -125,9 +125,10 @@ class CaptureStage:
         return img[..., :3], img[..., 3]
 
 
-def synthesize(cfg: SynthConfig, out: str | Path, progress: bool = True, jobs: int = 1,
-               resume: bool = False) -> Path:
-    """Render the capture (or, with several identities, the corpus) described by ``cfg``.
+def synthesize_stage(cfg: SynthConfig, out: str | Path, progress: bool = True, jobs: int = 1,
+                     resume: bool = False) -> Path:
+    """Render the capture (or, with several identities, the corpus) described by ``cfg``
+    (:func:`pica_mi.synth.synthesize.synthesize` is the entry point for every preset).
 
     ``jobs`` > 1 renders that many people at once, each in a process of its own (a corpus
     only); the images are the same as with one job. ``resume`` keeps the people of an
@@ -135,9 +136,7 @@ def synthesize(cfg: SynthConfig, out: str | Path, progress: bool = True, jobs: i
     written last) and renders the rest; a person found half-written is rendered over."""
     out = Path(out)
     if cfg.talking_head:
-        from pica_mi.synth.talking_head import synthesize_talking_head
-
-        return synthesize_talking_head(cfg, out, progress=progress, resume=resume)
+        raise ValueError("a talking-head configuration: use pica_mi.synth.synthesize.synthesize")
     if cfg.n_cameras < 1 or cfg.width < 8 or cfg.height < 8 or cfg.spp < 1:
         raise ValueError("synth needs at least 1 camera, 8x8 pixels and 1 sample per pixel")
     if cfg.n_identities < 1 or cfg.frames_per_segment < 1 or not cfg.segments:

@@ -6,7 +6,7 @@ import pytest
 
 @pytest.fixture(scope="session")
 def tiny_capture(tmp_path_factory, variant_name):
-    from pica_mi.synth.capture_stage import synthesize
+    from pica_mi.synth.synthesize import synthesize
     from pica_mi.synth.presets import preset
 
     cfg = preset("pica", n_cameras=6, width=40, height=40, spp=2, frames_per_segment=2,

@@ -30,7 +30,7 @@ def tiny_run_config(model="pva", aggregation="camera_summarized"):
 
 @pytest.fixture(scope="session")
 def tiny_corpus(tmp_path_factory, variant_name):
-    from pica_mi.synth.capture_stage import synthesize
+    from pica_mi.synth.synthesize import synthesize
     from pica_mi.synth.presets import preset
 
     cfg = preset("pva", n_identities=3, n_cameras=8, width=24, height=24, spp=2,

@@ -20,7 +20,7 @@ def small_config(**kw):
 
 @pytest.fixture(scope="module")
 def small_capture(tmp_path_factory, variant_name):
-    from pica_mi.synth.capture_stage import synthesize
+    from pica_mi.synth.synthesize import synthesize
 
     out = tmp_path_factory.mktemp("synth") / "cap"
     synthesize(small_config(), out, progress=False)
@@ -93,7 +93,7 @@ def test_expression_changes_the_images(small_capture):
 
 def test_synthesis_is_deterministic(small_capture, tmp_path, variant_name):
     from pica_mi.capture import Capture
-    from pica_mi.synth.capture_stage import synthesize
+    from pica_mi.synth.synthesize import synthesize
 
     cfg = small_config(segments={"E001_neutral": {}})
     again = synthesize(cfg, tmp_path / "again", progress=False)
@@ -141,7 +141,7 @@ def test_cli_bad_input(small_capture, tmp_path, capsys, argv, message, variant_n
 
 def test_corpus_and_monocular_presets(tmp_path, variant_name):
     from pica_mi.capture import Capture
-    from pica_mi.synth.capture_stage import synthesize
+    from pica_mi.synth.synthesize import synthesize
     from pica_mi.synth.presets import preset
 
     small = dict(n_cameras=3, width=32, height=32, spp=2, albedo_size=64, unwrap_size=64,
@@ -228,7 +228,7 @@ def test_parallel_jobs_and_resume_give_the_same_corpus(tmp_path, variant_name):
     """Two jobs render the same images as one; an interrupted corpus resumed (a finished
     person kept as it is, a half-written one rendered over, a missing one added) ends as
     the corpus rendered in one go; extending it to more people keeps the first ones."""
-    from pica_mi.synth.capture_stage import synthesize
+    from pica_mi.synth.synthesize import synthesize
 
     one = synthesize(_tiny_corpus(3), tmp_path / "one", progress=False)
     two = synthesize(_tiny_corpus(3), tmp_path / "two", progress=False, jobs=2)

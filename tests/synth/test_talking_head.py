@@ -42,7 +42,7 @@ def sentence_file(tmp_path_factory):
 @pytest.fixture(scope="module")
 def tiny_capture(tmp_path_factory, sentence_file, ict_dir, variant_name):
     _espeak_or_skip()
-    from pica_mi.synth.capture_stage import synthesize
+    from pica_mi.synth.synthesize import synthesize
 
     out = tmp_path_factory.mktemp("th") / "cap"
     synthesize(tiny_config(sentence_file, ict_dir), out, progress=False)
@@ -256,7 +256,7 @@ def test_resume_renders_the_rest_and_matches(tiny_capture, sentence_file, ict_di
     """A run stopped after a few images, resumed, gives the files of the uninterrupted run
     (same seed: synthesis is deterministic); resuming with other settings is refused."""
     from pica_mi.synth import capture_stage
-    from pica_mi.synth.capture_stage import synthesize
+    from pica_mi.synth.synthesize import synthesize
 
     cfg = tiny_config(sentence_file, ict_dir)
     out = tmp_path / "cap"

@@ -88,7 +88,7 @@ def tiny_talking_head(tmp_path_factory, ict_dir, variant_name):
         speak("a")
     except ValueError as exc:
         pytest.skip(str(exc))
-    from pica_mi.synth.capture_stage import synthesize
+    from pica_mi.synth.synthesize import synthesize
     from pica_mi.synth.presets import preset
 
     root = tmp_path_factory.mktemp("track")
