@@ -9,34 +9,30 @@ cd "$(dirname "$0")/.."
 PY=${PYTHON:-python3}
 VENV=${PICA_MI_VENV:-.venv}
 
-need_llvm=1
-for f in /usr/lib/*-linux-gnu/libLLVM.so.19* /usr/lib/*-linux-gnu/libLLVM-19.so; do
-  [ -e "$f" ] && need_llvm=0
-done
-if [ "$need_llvm" = 1 ]; then
-  echo "[setup] installing libllvm19 (Dr.Jit's LLVM backend needs LLVM >= 17)"
-  SUDO=""
-  [ "$(id -u)" -ne 0 ] && SUDO="sudo"
-  $SUDO apt-get update -qq
-  DEBIAN_FRONTEND=noninteractive $SUDO apt-get install -y -qq libllvm19
-fi
-
-need_espeak=1
-for f in /usr/lib/*-linux-gnu/libespeak-ng.so.1 /usr/lib/libespeak-ng.so.1; do
-  [ -e "$f" ] && need_espeak=0
-done
-if [ "$need_espeak" = 1 ]; then
-  echo "[setup] installing espeak-ng (speech of the talking-head preset; provides libespeak-ng)"
-  SUDO=""
-  [ "$(id -u)" -ne 0 ] && SUDO="sudo"
-  $SUDO apt-get update -qq
-  DEBIAN_FRONTEND=noninteractive $SUDO apt-get install -y -qq espeak-ng
-fi
+SUDO=""
+[ "$(id -u)" -ne 0 ] && SUDO="sudo"
+updated=0
+# apt_install_unless "WHY" PACKAGE FILE...: installs PACKAGE unless one of the FILEs exists
+apt_install_unless() {
+  local why=$1 package=$2 f
+  shift 2
+  for f in "$@"; do
+    [ -e "$f" ] && return 0
+  done
+  echo "[setup] installing $package ($why)"
+  if [ "$updated" = 0 ]; then
+    $SUDO apt-get update -qq
+    updated=1
+  fi
+  DEBIAN_FRONTEND=noninteractive $SUDO apt-get install -y -qq "$package"
+}
+apt_install_unless "Dr.Jit's LLVM backend needs LLVM >= 17" libllvm19 \
+  /usr/lib/*-linux-gnu/libLLVM.so.19* /usr/lib/*-linux-gnu/libLLVM-19.so
+apt_install_unless "speech of the talking-head preset; provides libespeak-ng" espeak-ng \
+  /usr/lib/*-linux-gnu/libespeak-ng.so.1 /usr/lib/libespeak-ng.so.1
 
 if ! "$PY" -c 'import venv, ensurepip' 2>/dev/null; then
   echo "[setup] installing python3-venv"
-  SUDO=""
-  [ "$(id -u)" -ne 0 ] && SUDO="sudo"
   DEBIAN_FRONTEND=noninteractive $SUDO apt-get install -y -qq python3-venv python3-dev
 fi
 

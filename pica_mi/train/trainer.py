@@ -153,7 +153,13 @@ class Trainer:
         return self._fit_seconds_before + running
 
     def _set_lr(self, step: int) -> None:
-        lr = self._lr_at(step, self.fit_seconds())
+        seconds = self.fit_seconds()
+        if self.config.lr_schedule == "time" and dist.is_distributed():
+            # every process steps with the same learning rate: the mean of their clocks
+            shared = torch.tensor([seconds], dtype=torch.float64)
+            dist.all_reduce_mean([shared])
+            seconds = float(shared)
+        lr = self._lr_at(step, seconds)
         for g, mult in zip(self.optimizer.param_groups, self._group_mults):
             g["lr"] = lr * mult
 
