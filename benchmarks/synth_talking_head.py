@@ -10,7 +10,13 @@ shapes, the scene update, texture unwrapping, files, previews, start-up) per fra
 in every frame (an over-estimate). Process CPU time is reported next to wall time: on
 shared cores, CPU time / cores is what the run would take on idle ones.
 
+``--full`` synthesizes the preset's default capture itself (no extrapolation) into
+``--out``, then decodes every file of it as ``pica-mi info --check`` does, and records the
+wall and CPU time, the clips and the check's problems (none expected). The README's
+talking-head figures come from that record, ``docs/results/talking_head/synth_40s.json``.
+
 Usage: python benchmarks/synth_talking_head.py [--size 256] [--spp N] [--out DIR] [--json F]
+       python benchmarks/synth_talking_head.py --full --out DIR [--json F]
 """
 from __future__ import annotations
 
@@ -31,7 +37,11 @@ def main() -> None:
     ap.add_argument("--size", type=int, default=256)
     ap.add_argument("--spp", type=int, default=None)
     ap.add_argument("--json", default=None, help="also write the result here")
+    ap.add_argument("--full", action="store_true",
+                    help="synthesize the preset's default 40-second capture and check it")
     args = ap.parse_args()
+    if args.full:
+        return full_capture(args)
 
     import pica_mi
     from pica_mi.synth import capture_stage
@@ -90,6 +100,41 @@ def main() -> None:
                  unit="s", variant=variant, per_image_ms=1000 * per_image,
                  per_frame_ms=1000 * per_frame, measured_frames=frames,
                  measured_wall_s=wall, measured_cpu_s=cpu)
+
+
+def full_capture(args) -> None:
+    import json
+
+    import pica_mi
+    from pica_mi.capture import Capture
+    from pica_mi.synth.presets import preset
+    from pica_mi.synth.synthesize import synthesize
+
+    if not args.out:
+        raise SystemExit("--full needs --out DIR (the capture is about 600 MB)")
+    variant = pica_mi.set_variant()
+    out = Path(args.out)
+    cfg = preset("talking-head", width=args.size, height=args.size, spp=args.spp)
+    t0, c0 = time.perf_counter(), time.process_time()
+    synthesize(cfg, out, progress=True)
+    wall, cpu = time.perf_counter() - t0, time.process_time() - c0
+    t1 = time.perf_counter()
+    problems = Capture.open(out).validate(check_images=True)
+    check_s = time.perf_counter() - t1
+    manifest = json.loads((out / "manifest.json").read_text())
+    clips = {name: {k: c.get(k) for k in ("split", "voice", "rate", "num_frames")}
+             for name, c in manifest["clips"].items()}
+    frames = sum(c["num_frames"] for c in manifest["clips"].values())
+    images = sum(len(list((out / "images" / seg).rglob("*.png"))) for seg in clips)
+    video_s = frames / manifest["fps"]
+    print(f"{frames} frames ({video_s:.1f} s of video), {images} images in {wall:.1f} s wall "
+          f"({cpu / wall:.2f} cores busy); check: {len(problems)} problems")
+    write_result(args.json, "synth_talking_head_40s",
+                 f"talking-head synth, the preset's default capture at {cfg.width}x"
+                 f"{cfg.height}, {cfg.spp} spp", wall, unit="s", target="<= 720 s on 2 cores",
+                 variant=variant, cpu_s=cpu, frames=frames, seconds_of_video=video_s,
+                 images=images, clips=clips, check_seconds=check_s, problems=problems,
+                 manifest_seconds=manifest.get("seconds"))
 
 
 if __name__ == "__main__":

@@ -1,4 +1,5 @@
-"""Fitting the ICT head to 2D face-mesh landmarks: least squares on the reprojection error.
+"""Fitting the ICT head to face-mesh landmarks: least squares on the reprojection error and
+on MediaPipe's relative depths.
 
 Model (head frame, mm): landmark ``k`` of a frame is ``X_k = M_k + sum_i a_i I_ik +
 sum_j e_j E_jk`` (:class:`~pica_mi.track.ict_map.LandmarkBasis`: ``a`` identity weights, once
@@ -6,10 +7,19 @@ per video; ``e`` expression weights in [0, 1], per frame). A pinhole camera (foc
 principal point at the image centre, OpenCV axes) sees it at ``x = R X + t`` (the head pose
 in camera coordinates, per frame), ``u = f x / z + c``.
 
-Residuals are the reprojection errors in per cent of the face's size in the image (the mean
-of the landmarks' x and y extents), weighted by the landmark map's ``weights``, so that the
-regularisers mean the same at any resolution. Regularisers: ``lambda_identity |a|^2``,
-``lambda_expression |e|^2`` and, per frame, ``lambda_temporal |e - e_previous|^2``.
+Residuals, in per cent of the face's size in the image (the mean of the landmarks' x and y
+extents) and weighted by the landmark map's ``weights``, so that the regularisers mean the same
+at any resolution:
+
+* the reprojection errors ``u_k - u_k^seen`` (2 per landmark);
+* with 3-column landmarks (:class:`~pica_mi.track.mediapipe_mesh.FaceMesh`'s depth), the
+  relative depths on the weak-perspective scale, ``f (z_k / mean(z) - 1)`` against the seen
+  depths minus their mean, weighted by ``sqrt(lambda_depth)``. MediaPipe's depths follow the
+  head's pitch, which the 2D landmarks of a nearly flat face pin down poorly: without them a
+  nod is half absorbed by expressions and translation.
+
+Regularisers: ``lambda_identity |a|^2``, ``lambda_expression |e|^2`` and, per frame,
+``lambda_temporal |e - e_previous|^2``.
 
 * :meth:`Fitter.fit_frame`: Gauss-Newton on (rotation increment, translation, expression),
   the expression projected onto [0, 1] after each step, warm-started from the previous frame.
@@ -17,8 +27,11 @@ regularisers mean the same at any resolution. Regularisers: ``lambda_identity |a
   (Gauss-Newton; each frame's block is eliminated by its Schur complement, so a round costs
   one small solve per frame and one for the identity).
 * :func:`estimate_focal`: the focal length whose calibration on the key frames reaches the
-  smallest objective (data terms plus the identity and expression regularisers), over a grid of vertical fields of view (10 to 64 degrees), refined by a
-  parabola in log focal through the best grid point and its neighbours.
+  smallest objective (data terms plus the identity and expression regularisers), over a grid of
+  vertical fields of view (10 to 64 degrees), refined by a parabola in log focal through the
+  best grid point and its neighbours. The identity is held less tightly there
+  (``lambda_identity_focal``): a stiff identity prior makes a wide field of view's perspective
+  stand in for the person's face shape, and the estimate drifts to short focal lengths.
 * :func:`smooth_track`: Gaussian smoothing along time (``sigma`` frames) of rotations (as
   sign-aligned quaternions), translations and expressions, within runs of consecutive frames.
 """
@@ -44,8 +57,10 @@ DEFAULT_EXCLUDED = ("PupilDilate_L", "PupilDilate_R", "eyeLookDown_L", "eyeLookD
 class FitConfig:
     identity_modes: int = 30
     lambda_identity: float = 4.0
+    lambda_identity_focal: float = 1.0   # ... while the focal length is searched
     lambda_expression: float = 1.0
     lambda_temporal: float = 2.0
+    lambda_depth: float = 1.0     # weight of MediaPipe's relative depths (3-column landmarks)
     iterations: int = 5           # Gauss-Newton steps per warm-started frame
     first_iterations: int = 25    # ... for a frame with no previous one
     calibration_rounds: int = 8
@@ -146,7 +161,7 @@ class Fitter:
         X = self.base
         size3 = 0.5 * (np.ptp(X[:, 0]) + np.ptp(X[:, 1]))
         z = f * size3 / self._scale(obs)
-        centre = obs.mean(0)
+        centre = obs[:, :2].mean(0)
         t = np.array([(centre[0] - self.c[0]) * z / f, (centre[1] - self.c[1]) * z / f, z])
         t -= R_FRONT @ X.mean(0)
         return Frame(R_FRONT.copy(), t, np.zeros(len(self.expr_index)))
@@ -163,24 +178,11 @@ class Fitter:
             cur = Frame(prev.R.copy(), prev.t.copy(), prev.e.copy())
             n_it = cfg.iterations if iterations is None else iterations
             e_prev, lam_t = prev.e, cfg.lambda_temporal
-        s = 100.0 / self._scale(obs)
-        w = (self.sqrt_w * s)[:, None]
         nE = len(self.expr_index)
         lam_e = cfg.lambda_expression
         for it in range(n_it):
             use_e = fit_expression and (prev is not None or it >= 3)
-            X = self.points(cur.e)
-            uv, Q, D = self._project(X, cur.R, cur.t, f)
-            r = ((uv - obs) * w).reshape(-1)
-            # Jacobian columns: rotation increment (3), translation (3), expression (nE)
-            Jr = -np.einsum("kab,kbc->kac", D, _skew(Q))
-            Jt = D
-            cols = [Jr, Jt]
-            if use_e:
-                ER = np.einsum("jkc,dc->kdj", self.E, cur.R)       # (K, 3, nE)
-                cols.append(np.einsum("kab,kbj->kaj", D, ER))
-            J = np.concatenate(cols, axis=2) * w[:, :, None]
-            J = J.reshape(-1, J.shape[2])
+            r, J, _ = self._linearise(obs, cur, f, expression=use_e)
             A = J.T @ J
             g = J.T @ r
             if use_e:
@@ -197,35 +199,61 @@ class Fitter:
             if use_e:
                 cur.e = np.clip(cur.e + step[6:], 0.0, 1.0)
         uv, _, _ = self._project(self.points(cur.e), cur.R, cur.t, f)
-        cur.rms = float(np.sqrt(np.mean(np.sum((uv - obs) ** 2, axis=1))))
+        cur.rms = float(np.sqrt(np.mean(np.sum((uv - obs[:, :2]) ** 2, axis=1))))
         return cur
 
     def cost(self, obs: np.ndarray, fr: Frame, f: float) -> float:
-        """The data term (weighted, in per cent of the face size, squared and summed)."""
-        uv, _, _ = self._project(self.points(fr.e), fr.R, fr.t, f)
-        s = 100.0 / self._scale(obs)
-        return float(np.sum(((uv - obs) * (self.sqrt_w * s)[:, None]) ** 2))
+        """The data terms (weighted, in per cent of the face size, squared and summed)."""
+        r = self._linearise(obs, fr, f, expression=False)[0]
+        return float(r @ r)
 
-    # --------------------------------------------------------------------------- identity
-    def _jacobians(self, obs: np.ndarray, fr: Frame, f: float):
-        """Weighted residuals (2K,), their Jacobian in (rotation increment, translation,
-        expression) (2K, 6 + E) and in identity (2K, I)."""
+    def _depth_weight(self, obs: np.ndarray) -> float:
+        return float(np.sqrt(self.cfg.lambda_depth)) if obs.shape[1] == 3 else 0.0
+
+    def _linearise(self, obs: np.ndarray, fr: Frame, f: float, expression: bool = True,
+                   identity: bool = False):
+        """Weighted residuals (2K or 3K,) and their Jacobians in (rotation increment,
+        translation[, expression]) (.., 6 [+ E]) and, with ``identity``, in the identity
+        weights (.., I); the depth rows (module docstring) when ``obs`` has them."""
         s = 100.0 / self._scale(obs)
-        w = (self.sqrt_w * s)[:, None]
+        sw = self.sqrt_w * s
         uv, Q, D = self._project(self.points(fr.e), fr.R, fr.t, f)
-        r = ((uv - obs) * w).reshape(-1)
-        ER = np.einsum("jkc,dc->kdj", self.E, fr.R)
-        IR = np.einsum("ikc,dc->kdi", self.I, fr.R)
-        Jf = np.concatenate([-np.einsum("kab,kbc->kac", D, _skew(Q)), D,
-                             np.einsum("kab,kbj->kaj", D, ER)], axis=2) * w[:, :, None]
-        Ja = np.einsum("kab,kbi->kai", D, IR) * w[:, :, None]
-        return r, Jf.reshape(-1, Jf.shape[2]), Ja.reshape(-1, Ja.shape[2])
+        K = len(Q)
+        # d(camera point) / d(parameters): (K, 3, n)
+        cols = [-_skew(Q), np.broadcast_to(np.eye(3), (K, 3, 3))]
+        if expression:
+            cols.append(np.einsum("jkc,dc->kdj", self.E, fr.R))
+        dP = np.concatenate(cols, axis=2)
+        dPa = np.einsum("ikc,dc->kdi", self.I, fr.R) if identity else None
+        r = ((uv - obs[:, :2]) * sw[:, None]).reshape(-1)
+        J = (np.einsum("kab,kbn->kan", D, dP) * sw[:, None, None]).reshape(2 * K, -1)
+        Ja = None if dPa is None else \
+            (np.einsum("kab,kbn->kan", D, dPa) * sw[:, None, None]).reshape(2 * K, -1)
+        wd = self._depth_weight(obs)
+        if wd > 0.0:
+            z = (Q + fr.t)[:, 2]
+            zm = z.mean()
+            depth = f * (z / zm - 1.0)
+            seen = obs[:, 2] - obs[:, 2].mean()
+            wz = (sw * wd)[:, None]
+            r = np.concatenate([r, (depth - seen) * wz[:, 0]])
 
-    def calibrate(self, observations: list, f: float) -> tuple[list, float]:
+            def depth_rows(dz):        # d depth_k / d theta = f/zm dz_k - f z_k/zm^2 mean(dz)
+                return (f / zm * dz - (f * z / zm ** 2)[:, None] * dz.mean(0)) * wz
+
+            J = np.concatenate([J, depth_rows(dP[:, 2])])
+            if Ja is not None:
+                Ja = np.concatenate([Ja, depth_rows(dPa[:, 2])])
+        return r, J, Ja
+
+    def calibrate(self, observations: list, f: float, lambda_identity: float | None = None
+                  ) -> tuple[list, float]:
         """Identity and the key frames' poses and expressions, jointly (Gauss-Newton, the
         per-frame blocks eliminated by their Schur complement); returns the frames and the
-        objective (data terms and regularisers: the MAP cost, doubled)."""
+        objective (data terms and regularisers: the MAP cost, doubled). ``lambda_identity``
+        overrides the configuration's."""
         cfg = self.cfg
+        lam_a = cfg.lambda_identity if lambda_identity is None else float(lambda_identity)
         nI = len(self.I)
         nE = len(self.expr_index)
         self.set_identity(np.zeros(nI))
@@ -234,11 +262,11 @@ class Fitter:
         reg = np.zeros(6 + nE)
         reg[6:] = cfg.lambda_expression
         for _ in range(cfg.calibration_rounds):
-            S = np.eye(nI) * cfg.lambda_identity
-            b = cfg.lambda_identity * self.a
+            S = np.eye(nI) * lam_a
+            b = lam_a * self.a
             blocks = []
             for o, fr in zip(observations, frames):
-                r, Jf, Ja = self._jacobians(o, fr, f)
+                r, Jf, Ja = self._linearise(o, fr, f, identity=True)
                 Aff = Jf.T @ Jf + np.diag(reg)
                 Aff[np.diag_indices_from(Aff)] *= 1.0 + 1e-3
                 Aff[np.diag_indices_from(Aff)] += 1e-9
@@ -259,7 +287,7 @@ class Fitter:
         frames = [self.fit_frame(o, f, prev=fr, iterations=3) for o, fr in
                   zip(observations, frames)]
         data = sum(self.cost(o, fr, f) for o, fr in zip(observations, frames))
-        prior = cfg.lambda_identity * float(self.a @ self.a) + cfg.lambda_expression \
+        prior = lam_a * float(self.a @ self.a) + cfg.lambda_expression \
             * sum(float(fr.e @ fr.e) for fr in frames)
         return frames, float(data + prior)
 
@@ -269,19 +297,21 @@ def focal_from_fov(fov_y_deg: float, height: int) -> float:
 
 
 def estimate_focal(fitter: Fitter, observations: list,
-                   fovs=(10.0, 14.0, 18.0, 22.0, 26.0, 31.0, 38.0, 48.0, 64.0)) -> float:
+                   fovs=(10.0, 14.0, 18.0, 21.0, 24.0, 27.0, 30.0, 34.0, 38.0, 43.0, 48.0, 56.0,
+                         64.0)) -> float:
     """The focal length (px) of the smallest calibration objective (module docstring). The
     focal length is weakly determined by a face's landmarks: expect 10-30 % errors when
     the head turns little; give ``--focal`` when it is known."""
     fs = np.array([focal_from_fov(v, fitter.height) for v in fovs])
-    costs = np.array([fitter.calibrate(observations, f)[1] for f in fs])
+    lam = fitter.cfg.lambda_identity_focal
+    costs = np.array([fitter.calibrate(observations, f, lam)[1] for f in fs])
     i = int(np.argmin(costs))
     if 0 < i < len(fs) - 1:
         x = np.log(fs[i - 1:i + 2])
         y = costs[i - 1:i + 2]
         a, b, _ = np.polyfit(x, y, 2)
         if a > 0:
-            xm = np.clip(-b / (2 * a), x[0], x[2])
+            xm = np.clip(-b / (2 * a), x.min(), x.max())     # x falls as the fov grows
             return float(np.exp(xm))
     return float(fs[i])
 

@@ -130,12 +130,12 @@ def build(head_spec: str = "ict", people: int = 2, spp: int = 8, progress: bool 
             rgb, alpha = stage.render(c, seed=17 + c)
             img = rgb + (1 - alpha[..., None]) * 0.18
             u8 = np.rint(np.clip(linear_to_srgb(np.clip(img, 0, 1)), 0, 1) * 255).astype(np.uint8)
-            uv = fm(u8)
-            if uv is None:
+            landmarks = fm(u8)
+            if landmarks is None:
                 print(f"  person {p} view {cam.id}: no face found", file=sys.stderr)
                 continue
             detections += 1
-            tri, bary, hit, valid = _cast(shape, faces, cam, uv)
+            tri, bary, hit, valid = _cast(shape, faces, cam, landmarks[:, :2])
             corner = shape[faces[tri]]
             n = np.cross(corner[:, 1] - corner[:, 0], corner[:, 2] - corner[:, 0])
             n /= np.linalg.norm(n, axis=1, keepdims=True) + 1e-12

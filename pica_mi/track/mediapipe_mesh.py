@@ -15,7 +15,8 @@ The one code path of MediaPipe that the newer protobuf breaks (setting calculato
 detection score 0.5, tracking presence 0.5), which are the face mesh's defaults anyway.
 
 Pixel convention: MediaPipe's normalised ``x`` spans the image width edge to edge, so the
-OpenCV pixel coordinate (pixel centres at integers) is ``u = x * W - 0.5``.
+OpenCV pixel coordinate (pixel centres at integers) is ``u = x * W - 0.5``; its ``z`` is on
+the scale of ``x``, so ``z * W`` is a depth in pixels.
 """
 from __future__ import annotations
 
@@ -80,7 +81,10 @@ def mediapipe_missing() -> str | None:
 
 
 class FaceMesh:
-    """``FaceMesh(video=True)(rgb_uint8) -> (468, 2) float64 pixel coordinates or None``.
+    """``FaceMesh(video=True)(rgb_uint8) -> (468, 3) float64 landmarks or None``: per landmark
+    the OpenCV pixel coordinates ``u, v`` and MediaPipe's relative depth in pixels (its ``z``
+    times the image width: larger is farther, zero near the head's centre, on the weak-
+    perspective scale of the face in the image).
 
     ``video=True`` tracks: the landmarks of one frame give the next frame's face region, and
     the detector runs only when the face is lost (faster and steadier); ``video=False``
@@ -109,10 +113,10 @@ class FaceMesh:
         if not faces:
             return None
         pts = faces[0].landmark
-        xy = np.array([(p.x, p.y) for p in pts[:NUM_LANDMARKS]], np.float64)
-        if len(xy) < NUM_LANDMARKS or not np.isfinite(xy).all():
+        xyz = np.array([(p.x, p.y, p.z) for p in pts[:NUM_LANDMARKS]], np.float64)
+        if len(xyz) < NUM_LANDMARKS or not np.isfinite(xyz).all():
             return None
-        return xy * np.array([w, h]) - 0.5
+        return xyz * np.array([w, h, w]) - np.array([0.5, 0.5, 0.0])
 
     def close(self) -> None:
         graph, self._graph = getattr(self, "_graph", None), None

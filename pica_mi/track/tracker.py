@@ -115,13 +115,14 @@ def track_video(video: str | Path, out: str | Path, *, focal: float | None = Non
                 if i >= n_total:
                     break
                 n_read += 1
-                uv = fm(rgb)
-                if uv is None:
+                found_landmarks = fm(rgb)
+                if found_landmarks is None:
                     skipped.append(i)
                 else:
-                    landmarks[i] = uv
+                    landmarks[i] = found_landmarks
                     fid = f"{i:06d}"
-                    m = seg(rgb) if seg is not None else _hull_mask(uv, info.width, info.height)
+                    m = seg(rgb) if seg is not None else _hull_mask(found_landmarks[:, :2],
+                                                                        info.width, info.height)
                     writer.write_image(segment, fid, CAMERA,
                                        srgb_to_linear(rgb.astype(np.float32) / 255.0))
                     writer.write_mask(segment, fid, CAMERA, m)

@@ -64,6 +64,76 @@ def test_fit_recovers_pose_expression_and_identity_from_exact_landmarks(ict_dir)
         assert fr.rms < 0.3
 
 
+def _fitter_and_frame(ict_dir):
+    from pica_mi.head import load_ict_npz
+    from pica_mi.track.fit import R_FRONT, Fitter, Frame, rotation_from_vec
+    from pica_mi.track.ict_map import landmark_basis, load_map
+
+    lmap = load_map()
+    fitter = Fitter(landmark_basis(load_ict_npz(ict_dir), lmap), lmap.weights, 256, 256)
+    rng = np.random.default_rng(5)
+    fitter.set_identity(rng.normal(0, 0.5, len(fitter.a)))
+    fr = Frame(rotation_from_vec([0.1, -0.2, 0.05]) @ R_FRONT, np.array([5.0, -3.0, 620.0]),
+               rng.uniform(0, 0.3, len(fitter.expression_names)))
+    return fitter, fr, rng
+
+
+def test_fit_jacobians_match_finite_differences_with_and_without_depth(ict_dir):
+    from pica_mi.track.fit import Frame, rotation_from_vec
+
+    fitter, fr, rng = _fitter_and_frame(ict_dir)
+    f = 560.0
+    uv = rng.uniform(80, 180, (468, 2))
+    for obs in (uv, np.concatenate([uv, rng.normal(0, 10, (468, 1))], axis=1)):
+        r, J, Ja = fitter._linearise(obs, fr, f, identity=True)
+        assert r.shape == (len(obs) * obs.shape[1],) and J.shape[0] == Ja.shape[0] == len(r)
+        eps = 1e-6
+        num = np.empty_like(J)
+        for i in range(J.shape[1]):
+            d = np.zeros(J.shape[1])
+            d[i] = eps
+            moved = Frame(rotation_from_vec(d[:3]) @ fr.R, fr.t + d[3:6], fr.e + d[6:])
+            num[:, i] = (fitter._linearise(obs, moved, f, expression=False)[0] - r) / eps
+        assert np.abs(num - J).max() < 1e-4 * np.abs(J).max()
+        a0 = fitter.a.copy()
+        num_a = np.empty_like(Ja)
+        for i in range(Ja.shape[1]):
+            d = np.zeros_like(a0)
+            d[i] = eps
+            fitter.set_identity(a0 + d)
+            num_a[:, i] = (fitter._linearise(obs, fr, f, expression=False)[0] - r) / eps
+        fitter.set_identity(a0)
+        assert np.abs(num_a - Ja).max() < 1e-4 * np.abs(Ja).max()
+
+
+def test_fit_with_depths_recovers_pitch_and_the_focal_search_refines_between_grid_points(
+        ict_dir):
+    """Exact landmarks with MediaPipe-style depths (weak-perspective, any offset): the pose
+    comes back; the focal search's parabola lands between its grid points."""
+    from pica_mi.track.fit import R_FRONT, estimate_focal, focal_from_fov, rotation_from_vec
+
+    fitter, _, rng = _fitter_and_frame(ict_dir)
+    f_true = 600.0
+    truth, obs = [], []
+    for k in range(8):
+        R = rotation_from_vec(np.radians([rng.uniform(-15, 15), rng.uniform(-12, 12), 0])) \
+            @ R_FRONT
+        t = np.array([rng.uniform(-15, 15), rng.uniform(-15, 15), 640.0])
+        e = np.zeros(len(fitter.expression_names))
+        uv, Q, _ = fitter._project(fitter.points(e), R, t, f_true)
+        z = (Q + t)[:, 2]
+        depth = f_true * (z / z.mean() - 1.0) + rng.uniform(-50, 50)
+        truth.append(R)
+        obs.append(np.concatenate([uv, depth[:, None]], axis=1))
+    f = estimate_focal(fitter, obs)
+    grid = [focal_from_fov(v, 256) for v in (10, 14, 18, 21, 24, 27, 30, 34, 38, 43, 48, 56, 64)]
+    assert min(abs(f - g) for g in grid) > 1e-3 * f       # refined, not a grid point
+    assert 0.8 < f / f_true < 1.25
+    frames, _ = fitter.calibrate(obs, f_true)
+    for R, fr in zip(truth, frames):
+        assert np.degrees(np.arccos(np.clip((np.trace(fr.R.T @ R) - 1) / 2, -1, 1))) < 0.5
+
+
 def test_smoothing_keeps_a_constant_track_and_respects_gaps():
     from pica_mi.track.fit import R_FRONT, Frame, rotation_from_vec, smooth_track
 
@@ -117,8 +187,9 @@ def test_tracking_a_tiny_synthetic_clip_matches_its_ground_truth(tiny_talking_he
                                                                   tracked_tiny):
     m = _bench().compare_synthetic(tiny_talking_head, tracked_tiny, "SEN_train")
     assert m["face_rate"] >= 0.9, m
-    assert m["rotation_error_median_deg"] <= 6.0, m      # 192 px: 2.4 degrees at 256 px
-    assert m["jaw_open_r"] >= 0.6, m
+    # 2 s at 192 px (its focal length estimated from 10 frames): 2.2 degrees, jawOpen r 0.94
+    assert m["rotation_error_median_deg"] <= 4.0, m
+    assert m["jaw_open_r"] >= 0.8, m
 
 
 def test_the_tracked_capture_has_the_synthetic_layout(tiny_talking_head, tracked_tiny):
@@ -191,7 +262,7 @@ def test_the_face_mesh_loads_its_models_from_the_wheel_without_network(monkeypat
     monkeypatch.setattr(socket, "create_connection", refuse)
     photo = skimage.data.astronaut()
     with FaceMesh(video=False) as fm:
-        assert fm(photo).shape == (468, 2)
+        assert fm(photo).shape == (468, 3)
     seg = SelfieSegmenter()
     assert 0.1 < seg(photo).mean() < 0.9
     seg.close()
