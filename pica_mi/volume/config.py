@@ -170,6 +170,50 @@ class GlobalCodeFieldConfig:
 
 
 @dataclass(frozen=True)
+class TriplaneFieldConfig:
+    """A tri-plane radiance field (EG3D's representation): three axis-aligned feature planes
+    over the volume, ``xy``, ``xz`` and ``yz``, each ``resolution`` x ``resolution`` with
+    ``channels`` features; a point reads each plane bilinearly at its two coordinates, the
+    three reads are averaged (EG3D's aggregation) and, with the point's positional encoding
+    (``n_frequencies``; 0 for none), feed the radiance network ``hidden``."""
+
+    resolution: int = 64
+    channels: int = 16
+    n_frequencies: int = 2
+    include_input: bool = True
+    hidden: tuple = (32, 32)
+    skips: tuple = ()
+    density_activation: str = "softplus"
+    density_bias: float = 0.0
+    density_scale: float = 10.0
+    density_init: float = -4.0
+    mlp_backend: str = "fused"
+
+    def __post_init__(self):
+        for name in ("hidden", "skips"):
+            object.__setattr__(self, name, tuple(getattr(self, name)))
+        if self.resolution < 2 or self.channels < 1:
+            raise ValueError(f"tri-plane: resolution >= 2 and channels >= 1 needed, got "
+                             f"{self.resolution} and {self.channels}")
+        if self.mlp_backend not in MLP_BACKENDS:
+            raise ValueError(f"mlp_backend must be one of {MLP_BACKENDS}, got {self.mlp_backend!r}")
+        if self.density_activation not in DENSITY_ACTIVATIONS:
+            raise ValueError(f"density_activation must be one of {DENSITY_ACTIVATIONS}")
+
+    @classmethod
+    def paper(cls) -> TriplaneFieldConfig:
+        """EG3D's: 256 x 256 planes of 32 channels, a 64-wide decoder of one hidden layer
+        (no positional encoding; EG3D's decoder outputs 32 features for its super-resolution
+        stage, here the 3 colours and the density directly)."""
+        return cls(resolution=256, channels=32, n_frequencies=0, include_input=False,
+                   hidden=(64,), mlp_backend="coopvec")
+
+    def radiance_spec(self) -> MLPSpec:
+        n_in = encoded_size(self.n_frequencies, self.include_input) + self.channels
+        return MLPSpec(n_in, self.hidden, 4, self.skips)
+
+
+@dataclass(frozen=True)
 class VolumeConfig:
     """The volume and its sampling. Head-local millimetres map to the volume's [-1, 1]^3 by
     ``X = (x_head - center_mm) / half_extent_mm``; densities are per unit of that length."""

@@ -2,8 +2,9 @@
 ``grid_sample`` the feature maps, run the MLP on every sample, alpha-composite).
 
 It follows the same definitions as the Dr.Jit code (:mod:`pica_mi.volume.pixel_aligned`,
-:mod:`pica_mi.volume.global_code`, ``plugins/volume_integrator.py``) and autograd differentiates
-everything, keeping every sample's activations: the reference for tests and benchmarks.
+:mod:`pica_mi.volume.global_code`, :mod:`pica_mi.volume.triplane`,
+``plugins/volume_integrator.py``) and autograd differentiates everything, keeping every
+sample's activations: the reference for tests and benchmarks.
 """
 from __future__ import annotations
 
@@ -79,6 +80,30 @@ def global_code_field_torch(params, x: torch.Tensor, d: torch.Tensor,
     inp = torch.cat([encode_torch(x, cfg.n_frequencies, cfg.include_input),
                      code[None].expand(x.shape[0], -1)], 1)
     raw = params.radiance(inp)
+    return output_activations_torch(raw, cfg.density_activation, cfg.density_bias,
+                                    cfg.density_scale)
+
+
+def triplane_features_torch(planes: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
+    """planes (3, C, R, R) (xy, xz, yz), x (N, 3) volume points -> the mean of the three
+    bilinear reads (N, C) (``grid_sample``, ``align_corners=False``, border padding)."""
+    pairs = ((0, 1), (0, 2), (1, 2))
+    grid = torch.stack([x[:, list(p)] for p in pairs])[:, None]          # (3, 1, N, 2)
+    read = F.grid_sample(planes, grid, mode="bilinear",
+                         padding_mode="border", align_corners=False)
+    return read[:, :, 0].mean(0).t()                                     # (N, C)
+
+
+def triplane_field_torch(params, x: torch.Tensor, d: torch.Tensor,
+                         planes: torch.Tensor | None = None, flat: torch.Tensor | None = None):
+    """The tri-plane field: x (N, 3), planes (3, C, R, R) (default ``params.planes``), ``flat``
+    optionally replaces the weights (P,) -> sigma (N,), rgb (N, 3)."""
+    cfg = params.cfg
+    planes = params.planes if planes is None else planes
+    flat = params.flat_weights() if flat is None else flat
+    inp = torch.cat([encode_torch(x, cfg.n_frequencies, cfg.include_input),
+                     triplane_features_torch(planes, x)], 1)
+    raw = torch_forward(flat, cfg.radiance_spec(), inp)
     return output_activations_torch(raw, cfg.density_activation, cfg.density_bias,
                                     cfg.density_scale)
 
