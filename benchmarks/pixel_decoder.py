@@ -5,7 +5,10 @@
 Usage: python benchmarks/pixel_decoder.py [--points 65536 1000000] [--repeats 5]
 Prints, per size, the median times and the ratio against the faster PyTorch (the reference a
 speed claim is made against); 65,536 points is what a training step shades (a 128 x 128 frame
-with 2 x 2 subpixels). ``--json`` writes one record per size.
+with 2 x 2 subpixels). ``--json`` writes one record per size. The Dr.Jit step is also timed
+as a frozen function (``dr.freeze``: recorded once, replayed without Python tracing;
+``drjit_frozen_ms``, ``ratio_frozen``), which shows how much of a call is tracing overhead;
+the fit itself does not freeze its render yet, so ``ours`` is the plain call.
 """
 from __future__ import annotations
 
@@ -86,7 +89,16 @@ def _measure(n, args, params, cfg, variant) -> dict:
     w_dr = [mi.Float(w_out[:, k]) for k in range(3)]
     dr.eval(p, pos, w_dr)
 
-    def run_drjit():
+    def step(p, pos, maps, flat, scalars, w_dr):
+        rgb = evaluate_drjit(p, pos, maps, flat, shapes, cfg, scalars)
+        loss = dr.sum(rgb[0] * w_dr[0] + rgb[1] * w_dr[1] + rgb[2] * w_dr[2])
+        dr.backward(loss)
+        return dr.grad(flat), [dr.grad(m) for m in maps]
+
+    # the same step as a frozen function: traced once, then replayed without Python tracing
+    frozen_step = dr.freeze(step)
+
+    def run_drjit(fn=step):
         flat = mi.Float(params.flat_weights().detach().cpu().numpy())
         maps = [mi.TensorXf(params.uv_map.detach().cpu().numpy()),
                 mi.TensorXf(params.uv_u.detach().cpu().numpy()),
@@ -97,10 +109,8 @@ def _measure(n, args, params, cfg, variant) -> dict:
         scalars = weights_as_scalars(flat)  # the shader computes them when its weights change
         sync()
         t0 = time.perf_counter()
-        rgb = evaluate_drjit(p, pos, maps, flat, shapes, cfg, scalars)
-        loss = dr.sum(rgb[0] * w_dr[0] + rgb[1] * w_dr[1] + rgb[2] * w_dr[2])
-        dr.backward(loss)
-        dr.eval(dr.grad(flat), [dr.grad(m) for m in maps])
+        grads = fn(p, pos, maps, flat, scalars, w_dr)
+        dr.eval(grads)
         sync()
         return time.perf_counter() - t0
 
@@ -131,6 +141,9 @@ def _measure(n, args, params, cfg, variant) -> dict:
     eager = timed(forward_torch)
     eager()
     td = float(np.median([run_drjit() for _ in range(args.repeats)]))
+    for _ in range(3):   # the first calls record the frozen function
+        run_drjit(frozen_step)
+    tf = float(np.median([run_drjit(frozen_step) for _ in range(args.repeats)]))
     te = float(np.median([eager() for _ in range(args.repeats)]))
     tc = compile_torch = None
     if not args.no_compile:
@@ -144,6 +157,7 @@ def _measure(n, args, params, cfg, variant) -> dict:
     print(f"pixel decoder fwd+bwd (all parameter and map gradients), {n} points, {variant}, "
           f"threads: torch {torch.get_num_threads()}, Dr.Jit {dr.thread_count()}")
     print(f"  Dr.Jit          {td * 1000:8.1f} ms   ({n / td / 1e6:.1f} M points/s)")
+    print(f"  Dr.Jit frozen   {tf * 1000:8.1f} ms   (dr.freeze: no Python tracing per call)")
     print(f"  PyTorch eager   {te * 1000:8.1f} ms   ({te / td:.1f}x)")
     if tc is not None:
         print(f"  PyTorch compile {tc * 1000:8.1f} ms   ({tc / td:.1f}x)")
@@ -154,6 +168,7 @@ def _measure(n, args, params, cfg, variant) -> dict:
         f"PyTorch: {'compiled' if best == tc else 'eager'})", td * 1000, best * 1000,
         target=">= 8x at 65,536 points, >= 10x at 1M", variant=variant, points=n,
         torch_eager_ms=te * 1000, torch_compiled_ms=None if tc is None else tc * 1000,
+        drjit_frozen_ms=tf * 1000, ratio_frozen=best / tf,
         first_calls_s={"drjit_3_calls": compile_drjit, "torch_compile_2_calls": compile_torch},
         threads={"torch": torch.get_num_threads(), "drjit": dr.thread_count()})
 

@@ -6,9 +6,11 @@ activations, and the PyTorch reference with ``torch.utils.checkpoint`` over chun
 (the field's activations recomputed in the backward pass: the fair peer of a replay backward).
 The radiance network is 32 wide (``--hidden``), as in every PVA result.
 
-Each measurement runs in a fresh process: after a warm-up step (which compiles the kernels)
-the peak resident set is reset (``/proc/self/clear_refs``), and the step's peak RSS above the
-RSS before it is reported, with Dr.Jit's own allocation watermark for ours. Under a CUDA
+Each measurement runs in a fresh process whose malloc returns every block above 16 KiB to the
+system when it is freed (``CHILD_ENV``), so that its resident set follows its live memory:
+after a warm-up step (which compiles the kernels) the peak resident set is reset
+(``/proc/self/clear_refs``), and the step's peak RSS above the RSS before it is reported, with
+Dr.Jit's own allocation watermark for ours. Under a CUDA
 variant both run on the GPU (:func:`pica_mi.device`) and the figure compared is device memory:
 PyTorch's peak allocation above the step's start, plus Dr.Jit's watermark for ours.
 
@@ -35,6 +37,12 @@ def _status_kb(field: str) -> int:
 
 KINDS = ("ours", "torch", "torch_checkpointed")
 CHUNKS = 16
+#: glibc's malloc serves every block above 16 KiB by mmap and unmaps it when freed, so the
+#: resident set follows the live memory: without this, memory freed by the warm-up step stays
+#: in the heap, the measured step reuses it, and its RSS barely grows (the checkpointed
+#: reference then read 0.02 MB)
+CHILD_ENV = {**os.environ, "MALLOC_MMAP_THRESHOLD_": "16384", "MALLOC_TRIM_THRESHOLD_": "0",
+             "MALLOC_TOP_PAD_": "0"}
 
 
 def child(kind: str, rays: int, samples: int, hidden: tuple) -> dict:
@@ -159,7 +167,7 @@ def main() -> None:
             done = subprocess.run([sys.executable, __file__, "--child", kind, "--rays",
                                    str(args.rays), "--samples", str(n), "--hidden",
                                    *map(str, args.hidden)], check=False,
-                                  capture_output=True,
+                                  capture_output=True, env=CHILD_ENV,
                                   text=True, timeout=1800)
             if done.returncode != 0:
                 raise SystemExit(f"pva_memory: child {kind} n_s={n} failed:\n{done.stderr[-2000:]}")
