@@ -10,17 +10,22 @@ def add_parser(sub) -> None:
                        description=__doc__)
     p.add_argument("--out", required=True, help="output folder (created)")
     p.add_argument("--preset", default="pica",
-                   choices=["pica", "pva", "monocular", "talking-head"],
+                   choices=["pica", "pva", "monocular", "talking-head", "prior"],
                    help="pica: one person, 8 expression segments; pva: several people; "
                         "monocular: one camera, a talking-head sequence; talking-head: the "
                         "ICT-FaceKit head speaking espeak-ng sentences at 25 fps, a training "
-                        "clip and test clips with off-view ground truth (default: pica)")
+                        "clip and test clips with off-view ground truth; prior: the generative "
+                        "prior's corpus, many ICT people x 12 expressions x cameras within 40 "
+                        "degrees (default: pica)")
     p.add_argument("--head", default=None,
                    help="'procedural' (built in; the default but for talking-head), 'ict' "
                         "(the ICT-FaceKit head of shared/assets, or $PICA_MI_ICT; the "
                         "talking-head default) or a path to an ICT-FaceKit npz/folder")
     p.add_argument("--cameras", type=int, default=None, dest="n_cameras",
                    help="number of cameras (default 40)")
+    p.add_argument("--cap-deg", type=float, default=None, dest="cap_deg",
+                   help="half-angle of the camera dome around the face's front (default 70; "
+                        "prior: 40)")
     p.add_argument("--size", type=int, default=None, help="image width and height (default 128)")
     p.add_argument("--spp", type=int, default=None, help="path-tracer samples per pixel (default 64, stratified)")
     p.add_argument("--identities", type=int, default=None, dest="n_identities",
@@ -97,13 +102,15 @@ def run(args) -> int:
         th_flags["sentences"] = str(Path(args.sentences).expanduser().resolve())
     if args.size is not None and args.size > 8192:
         raise ValueError(f"--size must be at most 8192, got {args.size}")
+    if args.cap_deg is not None and not 0 < args.cap_deg <= 90:
+        raise ValueError(f"--cap-deg must be in (0, 90], got {args.cap_deg}")
     if out.exists() and any(out.iterdir()) and not (args.overwrite or args.resume):
         raise ValueError(f"{out}: output folder is not empty (use --resume to continue it, "
                          "--overwrite to render over it)")
     cfg = preset(args.preset, head=args.head, n_cameras=args.n_cameras, width=args.size,
                  height=args.size, spp=args.spp, n_identities=args.n_identities,
                  frames_per_segment=args.frames_per_segment, seed=args.seed,
-                 styles=None if args.styles is None else args.styles == "on",
+                 cap_deg=args.cap_deg, styles=None if args.styles is None else args.styles == "on",
                  hair_volume=None if args.hair_volume is None else args.hair_volume == "on",
                  **th_flags)
     pica_mi.set_variant(args.variant)

@@ -280,7 +280,8 @@ def _synthesize_identity(cfg: SynthConfig, head, coarse, index: int, out: Path, 
         cameras = dome_rig(1, cfg.width, cfg.height, radius=700.0, cap_deg=1.0,
                            fov_y_deg=26.0, seed=cfg.seed, first_id=0)
     else:
-        cameras = dome_rig(cfg.n_cameras, cfg.width, cfg.height, seed=cfg.seed)
+        cameras = dome_rig(cfg.n_cameras, cfg.width, cfg.height, cap_deg=cfg.cap_deg,
+                           seed=cfg.seed)
     colours = camera_colours(len(cameras), cfg.seed)
     backgrounds = [background_image(cfg.width, cfg.height, cfg.seed * 100 + k)
                    for k in range(len(cameras))]

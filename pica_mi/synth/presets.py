@@ -19,6 +19,30 @@ PICA_SEGMENTS: dict[str, dict[str, float]] = {
 PVA_SEGMENTS = {k: PICA_SEGMENTS[k] for k in ("E001_neutral", "E002_jaw_open", "E003_smile")}
 
 
+def prior_segments() -> dict[str, dict[str, float]]:
+    """The ``prior`` preset's twelve expressions, in ICT-FaceKit blendshape names: neutral,
+    five visemes (the talking-head table's weights at their peak: ``aa``, ``ou``, ``E``,
+    ``PP``, ``FF``), smile, open smile, blink, brows up, frown and surprise."""
+    from pica_mi.synth.visemes import VISEME_WEIGHTS
+
+    both = lambda name, w: {f"{name}_L": w, f"{name}_R": w}  # noqa: E731
+    return {
+        "E001_neutral": {},
+        "V001_aa": dict(VISEME_WEIGHTS["aa"]),
+        "V002_ou": dict(VISEME_WEIGHTS["ou"]),
+        "V003_E": dict(VISEME_WEIGHTS["E"]),
+        "V004_PP": dict(VISEME_WEIGHTS["PP"]),
+        "V005_FF": dict(VISEME_WEIGHTS["FF"]),
+        "E002_smile": both("mouthSmile", 0.9),
+        "E003_smile_open": {**both("mouthSmile", 0.7), "jawOpen": 0.45},
+        "E004_blink": both("eyeBlink", 1.0),
+        "E005_brows_up": {**both("browInnerUp", 0.9), **both("browOuterUp", 0.8)},
+        "E006_frown": {**both("browDown", 0.9), **both("mouthFrown", 0.6)},
+        "E007_surprise": {"jawOpen": 0.55, **both("browInnerUp", 1.0),
+                          **both("browOuterUp", 1.0), **both("eyeWide", 0.6)},
+    }
+
+
 @dataclass
 class SynthConfig:
     """Everything that determines a synthetic capture (stored in its manifest)."""
@@ -37,6 +61,7 @@ class SynthConfig:
     coarse_vertices: int = 2000
     head_motion_deg: float = 4.0
     head_motion_mm: float = 4.0
+    cap_deg: float = 70.0  # the camera dome's half-angle around the face's front
     monocular: bool = False
     styles: bool = False  # per-person facial hair, fringes, make-up, skin marks
     hair_volume: bool = False  # per-person hair shells over the scalp (pica_mi.synth.hair)
@@ -69,7 +94,9 @@ def preset(name: str, **overrides) -> SynthConfig:
     :mod:`pica_mi.synth.hair`, are an option), ``monocular``
     (one moving camera, a talking-head sequence), ``talking-head`` (the ICT-FaceKit head
     speaking espeak-ng sentences to one camera, 25 fps, a training clip and test clips with
-    off-view ground truth: :mod:`pica_mi.synth.talking_head`)."""
+    off-view ground truth: :mod:`pica_mi.synth.talking_head`), ``prior`` (the generative
+    prior's corpus: 32 ICT-FaceKit people with styles and hair volumes, twelve expressions
+    each (:func:`prior_segments`), 12 cameras within 40 degrees of the front)."""
     if name == "pica":
         cfg = SynthConfig(preset="pica")
     elif name == "pva":
@@ -83,9 +110,13 @@ def preset(name: str, **overrides) -> SynthConfig:
         cfg = SynthConfig(preset="talking-head", head="ict", n_cameras=1, monocular=True,
                           talking_head=True, width=256, height=256, spp=4, segments={},
                           frames_per_segment=1, head_motion_deg=3.0, head_motion_mm=3.0)
+    elif name == "prior":
+        cfg = SynthConfig(preset="prior", head="ict", n_identities=32, n_cameras=12,
+                          cap_deg=40.0, segments=prior_segments(), frames_per_segment=1,
+                          styles=True, hair_volume=True, spp=16, head_motion_deg=3.0)
     else:
-        raise ValueError(f"unknown synth preset '{name}'; choose pica, pva, monocular or "
-                         "talking-head")
+        raise ValueError(f"unknown synth preset '{name}'; choose pica, pva, monocular, "
+                         "talking-head or prior")
     for k, v in overrides.items():
         if v is None:
             continue

@@ -128,6 +128,7 @@ def test_cli_info_and_render(small_capture, tmp_path, variant_name):
     (["render", "{cap}", "--formats", "bmp", "--out", "{tmp}/x"], "unknown output format"),
     (["info", "{tmp}/does-not-exist"], "does-not-exist"),
     (["synth", "--out", "{cap}"], "not empty"),
+    (["synth", "--preset", "prior", "--out", "{tmp}/x", "--cap-deg", "0"], "--cap-deg must be"),
 ])
 def test_cli_bad_input(small_capture, tmp_path, capsys, argv, message, variant_name):
     from pica_mi.cli.main import main
@@ -169,6 +170,43 @@ def test_corpus_and_monocular_presets(tmp_path, variant_name):
     assert len(cap.cameras) == 1 and cap.num_frames == 5
     poses = np.stack([cap.head_pose(s, f) for s, f in cap.frames()])
     assert np.ptp(poses[:, 0, 2]) > 0.05  # the head turns relative to the camera
+
+
+def test_prior_preset_covers_people_expressions_and_a_40_degree_dome(ict_dir, tmp_path,
+                                                                     variant_name):
+    """The generative prior's corpus: ICT people with styles and hair volumes, the twelve
+    expressions (every weight an ICT blendshape), cameras within 40 degrees of the front."""
+    from pica_mi.capture import Capture
+    from pica_mi.head import load_ict_npz
+    from pica_mi.synth.presets import preset, prior_segments
+    from pica_mi.synth.synthesize import synthesize
+
+    head = load_ict_npz(ict_dir)
+    segments = prior_segments()
+    assert len(segments) == 12
+    for name, weights in segments.items():
+        assert set(weights) <= set(head.expression_names), name
+    cfg = preset("prior", head=str(ict_dir), n_identities=2, n_cameras=12, width=24, height=24,
+                 spp=1, albedo_size=64, unwrap_size=32, coarse_vertices=400,
+                 segments={k: segments[k] for k in ("E001_neutral", "V002_ou")})
+    assert preset("prior").cap_deg == 40.0 and preset("prior").n_identities == 32
+    corpus = synthesize(cfg, tmp_path / "prior", progress=False)
+    people = [Capture.open(corpus / n) for n in
+              json.loads((corpus / "corpus.json").read_text())["identities"]]
+    assert len(people) == 2
+    for cap in people:
+        assert cap.manifest["config"]["styles"] and cap.manifest["hair_volume"] is not None
+        assert sorted(cap.segments) == ["E001_neutral", "V002_ou"] and not cap.validate()
+        for cam in cap.cameras.values():
+            c = cam.center
+            assert np.degrees(np.arccos(c[2] / np.linalg.norm(c))) <= 40.0 + 3.0
+        yaws = [np.degrees(np.arctan2(c.center[0], c.center[2])) for c in cap.cameras.values()]
+        assert max(yaws) > 25 and min(yaws) < -25        # both sides of the face are seen
+    a = people[0]
+    cid = a.camera_ids[0]
+    ou, neutral = a.segments["V002_ou"][0], a.segments["E001_neutral"][0]
+    assert np.abs(a.image("V002_ou", ou, cid) - a.image("E001_neutral", neutral, cid)
+                  ).mean() > 1e-3
 
 
 @pytest.mark.parametrize("styles", ["on", "off"])
