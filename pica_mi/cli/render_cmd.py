@@ -44,10 +44,13 @@ def add_parser(sub) -> None:
     p.add_argument("--head-pose", default=None,
                    help="(PVA) 3x4 head pose of the inputs (text; default identity)")
     p.add_argument("--identity", default=None,
-                   help="(PVA, without --inputs) corpus identity to take the inputs from")
+                   help="(PVA, without --inputs) corpus identity to take the inputs from; "
+                        "(prior) the trained person to render")
     p.add_argument("--views", type=int, default=2,
                    help="(PVA, without --inputs) number of conditioning views (default 2)")
-    p.add_argument("--corpus", default=None, help="(PVA) corpus folder, if it moved")
+    p.add_argument("--corpus", default=None, help="(PVA, prior) corpus folder, if it moved")
+    p.add_argument("--random", type=int, default=None, metavar="N",
+                   help="(prior) N heads of random latents, each on the orbit (turntables)")
     p.add_argument("--quiet", action="store_true")
     p.set_defaults(run=run)
 
@@ -60,7 +63,7 @@ def check_arguments(args) -> None:
     from pica_mi.render.outputs import parse_formats
 
     parse_formats(args.formats)
-    for name in ("orbit", "size", "views"):
+    for name in ("orbit", "size", "views", "random"):
         value = getattr(args, name)
         if value is not None and value < 1:
             raise ValueError(f"--{name} must be >= 1, got {value}")

@@ -286,21 +286,27 @@ def save_generator(generator, folder: str | Path) -> Path:
     folder.mkdir(parents=True, exist_ok=True)
     with atomic_path(folder / WEIGHTS_FILE) as tmp:
         torch.save(generator.state_dict(), tmp)
-    atomic_write_text(folder / PRIOR_FILE, json.dumps(
-        {"format": "pica-mi prior", "version": 1, "generator": type(generator).__name__,
-         "config": generator.config_dict(), "num_ws": generator.num_ws,
-         "latent_dim": generator.latent_dim}, indent=1))
+    atomic_write_text(folder / PRIOR_FILE, json.dumps(generator_record(generator), indent=1))
     return folder
 
 
+def generator_record(generator) -> dict:
+    """What ``prior.json`` says of a generator (a fitted prior's run file adds its fit)."""
+    return {"format": "pica-mi prior", "version": 1, "generator": type(generator).__name__,
+            "generator_config": generator.config_dict(), "num_ws": generator.num_ws,
+            "latent_dim": generator.latent_dim}
+
+
 def load_generator(folder: str | Path, expect: str | None = None):
-    """The generator ``folder/prior.json`` names, with its weights. ``expect`` a class name
-    the caller needs (another class: ValueError naming both)."""
+    """The generator ``folder/prior.json`` names, with its weights: ``generator.pt``, or for a
+    fitted prior (``pica-mi fit prior``) the newest good checkpoint's ``generator.*``
+    entries. ``expect`` a class name the caller needs (another class: ValueError naming
+    both)."""
     folder = Path(folder)
     path = folder / PRIOR_FILE
     try:
         meta = json.loads(path.read_text(encoding="utf-8"))
-        name, config = meta["generator"], meta["config"]
+        name, config = meta["generator"], meta["generator_config"]
     except (OSError, ValueError, KeyError, TypeError) as exc:
         raise ValueError(f"{path}: not a pica-mi prior ({exc})") from None
     if expect is not None and name != expect:
@@ -311,7 +317,15 @@ def load_generator(folder: str | Path, expect: str | None = None):
     except (TypeError, ValueError) as exc:
         raise ValueError(f"{path}: bad {name} configuration ({exc})") from None
     weights = folder / WEIGHTS_FILE
-    if not weights.is_file():
-        raise ValueError(f"{folder}: {WEIGHTS_FILE} is missing")
-    generator.load_state_dict(torch.load(weights, map_location="cpu", weights_only=True))
+    if weights.is_file():
+        state = torch.load(weights, map_location="cpu", weights_only=True)
+    else:
+        from pica_mi.train.checkpoint import CheckpointDir
+
+        found = CheckpointDir(folder / "checkpoints").latest_good()
+        if found is None:
+            raise ValueError(f"{folder}: neither {WEIGHTS_FILE} nor a usable checkpoint")
+        state = {k[len("generator."):]: v for k, v in found[1]["model"].items()
+                 if k.startswith("generator.")}
+    generator.load_state_dict(state)
     return generator

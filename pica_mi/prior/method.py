@@ -42,11 +42,14 @@ class PriorConfig:
     n_heldout_identities: int = 8
     n_heldout_cameras: int = 2
     seed: int = 0
+    iters: int = 20000
+    lr: float = 2e-3
+    lr_final: float = 0.1
 
     def __post_init__(self):
         if isinstance(self.generator, dict):
             object.__setattr__(self, "generator", TriplaneGeneratorConfig(**self.generator))
-        for name in ("batch_size", "ray_grid"):
+        for name in ("batch_size", "ray_grid", "iters"):
             if getattr(self, name) < 1:
                 raise ValueError(f"PriorConfig.{name} must be >= 1, got {getattr(self, name)}")
         if self.lambda_u < 0 or self.lambda_v < 0:
@@ -54,6 +57,11 @@ class PriorConfig:
 
     def to_json(self) -> dict:
         return dataclasses.asdict(self)
+
+    @classmethod
+    def from_json(cls, data: dict) -> PriorConfig:
+        names = {f.name for f in dataclasses.fields(cls)}
+        return cls(**{k: v for k, v in data.items() if k in names})
 
 
 class PriorModel(nn.Module):
@@ -148,6 +156,16 @@ class PriorMethod:
         reg = cfg.lambda_u * u.pow(2).mean() + cfg.lambda_v * v.pow(2).mean()
         return {"loss": loss + reg, "l2": loss.detach(), "latent_prior": reg.detach(),
                 "psnr_linear": float(-10 * np.log10(max(sq, 1e-12)))}
+
+    @torch.no_grad()
+    def random_ws(self, n: int, seed: int = 0) -> list:
+        """``n`` W+ latents of people the prior never saw: ``u`` drawn from a Gaussian with
+        the trained people's mean and per-dimension spread, no expression offset."""
+        u = self.model.u.detach().cpu()
+        g = torch.Generator().manual_seed(seed)
+        std = u.std(0) if len(u) > 1 else torch.full_like(u[0], self.cfg.latent_init_std)
+        draws = u.mean(0) + std * torch.randn(n, u.shape[1], generator=g)
+        return [w.to(self.device)[None].expand(self.model.generator.num_ws, -1) for w in draws]
 
     def after_step(self, step: int) -> None:
         self.model.generator.w_mean.copy_(self.model.u.mean(0))

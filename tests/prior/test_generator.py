@@ -92,6 +92,7 @@ def test_save_and_load_by_class_name_and_bad_priors(tmp_path):
     save_generator(gen, tmp_path / "prior")
     meta = json.loads((tmp_path / "prior" / PRIOR_FILE).read_text())
     assert meta["generator"] == "TriplaneGenerator" and meta["num_ws"] == gen.num_ws
+    assert meta["generator_config"]["plane_resolution"] == 8
     back = load_generator(tmp_path / "prior", expect="TriplaneGenerator")
     ws = gen.mean_ws() + 0.3
     with torch.no_grad():
