@@ -16,8 +16,7 @@ import torch
 from pica_mi.io import atomic_write_text
 from pica_mi.prior.generator import PRIOR_FILE, generator_record
 from pica_mi.prior.method import PriorConfig, PriorMethod
-from pica_mi.train.runs import (check_same_data, data_signature, load_newest_weights,
-                                read_run_file, recorded_data)
+from pica_mi.train.runs import data_signature, load_newest_weights, read_run_file
 
 RUN_FILE = PRIOR_FILE
 
@@ -47,22 +46,11 @@ def create_run(corpus_dir, run_dir, cfg: PriorConfig, seed: int = 0) -> PriorMet
 
 
 def open_run(run_dir, corpus_dir=None, load_weights: bool = True) -> PriorMethod:
-    from pica_mi.capture import Capture
-    from pica_mi.pva.datamanager import PVASplits, read_corpus
+    from pica_mi.pva.datamanager import PVASplits, run_corpus
 
     run_dir = Path(run_dir)
     info, cfg = read_run_file(run_dir, RUN_FILE, "prior", PriorConfig.from_json)
-    corpus = corpus_dir or info.get("corpus")
-    if not isinstance(corpus, str):
-        raise ValueError(f"{run_dir / RUN_FILE}: no 'corpus' path (give --corpus)")
-    if corpus_dir:
-        def signature(path):
-            root, people = read_corpus(path)
-            return data_signature(Capture.open(root / people[0]), people)
-
-        root = read_corpus(corpus)[0]
-        check_same_data(recorded_data(info, "corpus", root, signature), signature(root),
-                        root, run_dir / RUN_FILE)
+    corpus = run_corpus(info, corpus_dir, run_dir / RUN_FILE)
     torch.manual_seed(info.get("seed", 0))
     method = PriorMethod(corpus, cfg, PVASplits.load(run_dir / "splits.json"))
     if load_weights:

@@ -309,5 +309,24 @@ class PVADataManager:
                 for c in cams]
 
 
+def run_corpus(info: dict, corpus_dir, run_file) -> str:
+    """The corpus a run reads: ``corpus_dir`` when given (checked against the data the run
+    file ``info`` recorded: ValueError naming what differs), else the one recorded."""
+    from pica_mi.train.runs import check_same_data, data_signature, recorded_data
+
+    corpus = str(corpus_dir) if corpus_dir else info.get("corpus")
+    if not isinstance(corpus, str):
+        raise ValueError(f"{run_file}: no 'corpus' path (give --corpus)")
+    if corpus_dir:
+        def signature(path):
+            root, people = read_corpus(path)
+            return data_signature(Capture.open(root / people[0]), people)
+
+        root = read_corpus(corpus)[0]
+        check_same_data(recorded_data(info, "corpus", root, signature), signature(root),
+                        root, run_file)
+    return corpus
+
+
 def corpus_path(path) -> str:
     return os.fspath(Path(path).resolve())

@@ -19,10 +19,9 @@ import torch
 from pica_mi.io import atomic_write_text
 from pica_mi.pva.config import PVARunConfig
 from pica_mi.pva.datamanager import (PVA_SPLITS, PVASplits, corpus_path, make_pva_splits,
-                                     read_corpus)
+                                     read_corpus, run_corpus)
 from pica_mi.pva.method import PVAMethod
-from pica_mi.train.runs import (check_same_data, data_signature, load_newest_weights,
-                                read_run_file, recorded_data)
+from pica_mi.train.runs import data_signature, load_newest_weights, read_run_file
 
 RUN_FILE = "pva.json"
 
@@ -77,19 +76,7 @@ def open_run(run_dir, corpus_dir=None, load_weights: bool = True,
         if n_samples < 1:
             raise ValueError(f"samples per ray must be >= 1, got {n_samples}")
         cfg = replace(cfg, volume=replace(cfg.volume, n_samples=int(n_samples)))
-    corpus = corpus_dir or info.get("corpus")
-    if not isinstance(corpus, str):
-        raise ValueError(f"{run_dir / RUN_FILE}: no 'corpus' path (give --corpus)")
-    if corpus_dir:
-        from pica_mi.capture import Capture
-
-        def signature(path):
-            root, people = read_corpus(path)
-            return data_signature(Capture.open(root / people[0]), people)
-
-        root = read_corpus(corpus)[0]
-        check_same_data(recorded_data(info, "corpus", root, signature), signature(root),
-                        root, run_dir / RUN_FILE)
+    corpus = run_corpus(info, corpus_dir, run_dir / RUN_FILE)
     splits = PVASplits.load(run_dir / "splits.json")
     torch.manual_seed(info.get("seed", 0))
     method = PVAMethod(corpus, splits, cfg, progress=progress,
