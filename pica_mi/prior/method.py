@@ -130,25 +130,30 @@ class PriorMethod:
     def training_step(self, step: int, rng: np.random.Generator) -> dict:
         from pica_mi.pva.method import grid_pixels
 
+        from pica_mi.train import distributed as dist
+
         cfg, d = self.cfg, self.data
         W, H = d.size
-        sq, loss = 0.0, 0.0
-        used_p, used_e = [], []
-        for slot in range(cfg.batch_size):
+        batch = []                       # the whole batch is drawn on every process alike
+        for _ in range(cfg.batch_size):
             p = int(rng.integers(len(self.people)))
             e = int(rng.integers(len(self.segments)))
             frames = d.frames(self.people[p], [self.segments[e]])
             _, frame = frames[int(rng.integers(len(frames)))]
             cams = d.splits.train_cameras
             cam = cams[int(rng.integers(len(cams)))]
-            pixels = grid_pixels(rng, W, H, cfg.ray_grid)
-            out = self.render(p, e, frame, cam, pixels, seed=int(rng.integers(2 ** 31)),
-                              slot=slot)
+            batch.append((p, e, frame, cam, grid_pixels(rng, W, H, cfg.ray_grid),
+                          int(rng.integers(2 ** 31))))
+        mine = dist.shard(batch)         # this process's share under data parallelism
+        sq, loss = 0.0, 0.0
+        used_p, used_e = [], []
+        for slot, (p, e, frame, cam, pixels, seed) in enumerate(mine):
+            out = self.render(p, e, frame, cam, pixels, seed=seed, slot=slot)
             gt = d.image(self.people[p], self.segments[e], frame, cam).reshape(-1, 3)[
                 torch.from_numpy(pixels.astype(np.int64))].to(self.device)
             err = (out["rgb"] - gt).pow(2).mean()
-            loss = loss + err / cfg.batch_size
-            sq += float(err.detach()) / cfg.batch_size
+            loss = loss + err / len(mine)
+            sq += float(err.detach()) / len(mine)
             used_p.append(p)
             used_e.append(e)
         u = self.model.u[used_p]
