@@ -17,7 +17,7 @@ from pica_mi.metrics.image_metrics import (SSIM_K1, SSIM_K2, SSIM_WIN, image_met
 from pica_mi.metrics.lpips import (LPIPS, LPIPSWeightsMissing, default_lpips_cache,
                                    fetch_lpips_weights, lpips_distance)
 from pica_mi.metrics.accumulate import MetricsAccumulator, evenly_spaced
-from pica_mi.metrics.figures import error_heatmap, image_grid, turntable
+from pica_mi.metrics.figures import error_heatmap, image_grid, image_table, turntable
 from pica_mi.metrics.report import markdown_table
 from pica_mi.metrics.results import per_image_path, read_metrics_json, write_metrics_json
 
@@ -26,4 +26,5 @@ __all__ = ["to_255", "mse_255", "mse_regions", "psnr_from_mse", "ssim_255", "ima
            "LPIPS", "lpips_distance", "LPIPSWeightsMissing", "fetch_lpips_weights",
            "default_lpips_cache",
            "MetricsAccumulator", "write_metrics_json", "read_metrics_json", "per_image_path",
-           "markdown_table", "error_heatmap", "image_grid", "turntable", "evenly_spaced"]
+           "markdown_table", "error_heatmap", "image_grid", "image_table", "turntable",
+           "evenly_spaced"]

@@ -2,6 +2,8 @@
 
 * :func:`error_heatmap`: the per-pixel error of a prediction as a colour image.
 * :func:`image_grid`: a PNG of ground truth | prediction | error rows.
+* :func:`image_table`: a PNG of images in rows and titled columns (e.g. input | truth |
+  several methods), each cell with an optional caption.
 * :func:`turntable`: frames (e.g. an orbit) as an animated GIF or MP4, through
   :func:`pica_mi.render.outputs.write_animation`.
 
@@ -21,7 +23,7 @@ from pica_mi.capture.images import srgb_to_linear
 from pica_mi.io import atomic_path
 from pica_mi.metrics.image_metrics import SSIM_WIN, _mse, _prepare, _ssim, psnr_from_mse
 
-__all__ = ["error_heatmap", "image_grid", "turntable"]
+__all__ = ["error_heatmap", "image_grid", "image_table", "turntable"]
 
 
 def _error_255(p255: np.ndarray, g255: np.ndarray, fg: np.ndarray | None) -> np.ndarray:
@@ -54,6 +56,19 @@ def error_heatmap(pred, gt, mask=None, vmax: float | None = None,
     if not math.isfinite(vmax) or vmax <= 0:
         raise ValueError(f"vmax must be finite and > 0, got {vmax}")
     return _colormap_linear(err / vmax, cmap)
+
+
+def _save_png(fig, path, dpi: int, title: str | None = None) -> Path:
+    """Title ``fig``, write it as a PNG atomically and clear it; returns the path."""
+    if title:
+        fig.suptitle(str(title))
+    path = Path(path)
+    try:
+        with atomic_path(path) as tmp:
+            fig.savefig(tmp, format="png", dpi=dpi)
+    finally:
+        fig.clear()
+    return path
 
 
 def image_grid(rows: Sequence[tuple], path: str | os.PathLike,
@@ -119,15 +134,50 @@ def image_grid(rows: Sequence[tuple], path: str | os.PathLike,
             ax.set_yticks([])
     fig.colorbar(ScalarMappable(norm=Normalize(0.0, vmax), cmap="inferno"),
                  ax=axes[:, 2].tolist(), fraction=0.05, pad=0.02)
-    if title:
-        fig.suptitle(str(title))
-    path = Path(path)
-    try:
-        with atomic_path(path) as tmp:
-            fig.savefig(tmp, format="png", dpi=dpi)
-    finally:
-        fig.clear()
-    return path
+    return _save_png(fig, path, dpi, title)
+
+
+def image_table(rows: Sequence[Sequence], path: str | os.PathLike,
+                columns: Sequence[str], labels: Sequence[str] | None = None,
+                captions: Sequence[Sequence[str]] | None = None, title: str | None = None,
+                dpi: int = 100) -> Path:
+    """Write a PNG of ``rows`` of LINEAR RGB images ``(H, W, 3)`` (shown as 8-bit sRGB),
+    ``columns`` titling the first row's cells, ``labels[i]`` beside row ``i``,
+    ``captions[i][j]`` (or "") under cell ``(i, j)``. Every row has ``len(columns)`` images.
+    Atomic write; returns ``path``."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    from pica_mi.metrics.image_metrics import to_255
+
+    rows = [list(r) for r in rows]
+    if not rows:
+        raise ValueError("image_table needs at least one row")
+    k = len(columns)
+    for i, r in enumerate(rows):
+        if len(r) != k:
+            raise ValueError(f"row {i} has {len(r)} images for {k} columns")
+    if labels is not None and len(labels) != len(rows):
+        raise ValueError(f"got {len(labels)} labels for {len(rows)} rows")
+    aspect = max(np.shape(img)[0] / np.shape(img)[1] for r in rows for img in r)
+    cell = 2.2
+    fig = Figure(figsize=(k * cell + 0.6, len(rows) * (cell * aspect + 0.3) + 0.4
+                          + (0.4 if title else 0)), dpi=dpi, layout="constrained")
+    FigureCanvasAgg(fig)
+    axes = fig.subplots(len(rows), k, squeeze=False)
+    for i, r in enumerate(rows):
+        for j, img in enumerate(r):
+            ax = axes[i, j]
+            ax.imshow(to_255(np.clip(np.asarray(img, np.float32), 0, 1)).astype(np.uint8))
+            ax.set_xticks([])
+            ax.set_yticks([])
+            if i == 0:
+                ax.set_title(str(columns[j]), fontsize=9)
+            if captions is not None and captions[i][j]:
+                ax.set_xlabel(str(captions[i][j]), fontsize=8)
+        if labels is not None:
+            axes[i, 0].set_ylabel(str(labels[i]), fontsize=9)
+    return _save_png(fig, path, dpi, title)
 
 
 def _check_frames(images: Sequence) -> list[np.ndarray]:

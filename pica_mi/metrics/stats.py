@@ -8,6 +8,8 @@ and ``b[i]`` are A's and B's value of one metric (e.g. MSE, lower is better) on 
   intervals from resampling the units with replacement.
 * :func:`clustered_bootstrap`: the same, resampling whole clusters (e.g. the people of a test
   set) so that the images of one person, which are not independent, are drawn together.
+* :func:`clustered_mean`: one method's mean of a metric with a 95% interval from resampling
+  whole clusters (the people), for reporting a single method's score.
 * :func:`t_interval`: the Student-t interval of a mean over a few independent repeats (e.g.
   one value per training seed).
 """
@@ -17,8 +19,8 @@ from typing import Mapping, Sequence
 
 import numpy as np
 
-__all__ = ["match_by_name", "paired_bootstrap", "clustered_bootstrap", "t_interval",
-           "ratio_of_means"]
+__all__ = ["match_by_name", "paired_bootstrap", "clustered_bootstrap", "clustered_mean",
+           "t_interval", "ratio_of_means"]
 
 #: the smallest denominator of a ratio of means (a B that is exactly 0 everywhere)
 _TINY = 1e-12
@@ -87,6 +89,20 @@ def _ci95(samples: np.ndarray) -> list[float]:
     return [float(v) for v in np.percentile(samples, [2.5, 97.5])]
 
 
+def _cluster_draws(labels: np.ndarray, n_boot: int, seed, what: str):
+    """``(sorted cluster names, each unit's cluster index, times (n_boot, K))``: how often
+    each of the K clusters is drawn in each resample of K clusters with replacement, from
+    ``default_rng(seed).integers(0, K, size=(n_boot, K))``."""
+    names, inverse = np.unique(labels, return_inverse=True)
+    k = len(names)
+    if k < 2:
+        raise ValueError(f"a clustered {what} needs at least 2 clusters, got {k}")
+    idx = np.random.default_rng(seed).integers(0, k, size=(n_boot, k))
+    times = np.zeros((n_boot, k))
+    np.add.at(times, (np.arange(n_boot)[:, None], idx), 1.0)
+    return names, inverse, times
+
+
 def paired_bootstrap(a, b, n_boot: int = 2000, seed=0) -> dict:
     """A against B on matched units, with a bootstrap over the units.
 
@@ -149,18 +165,11 @@ def clustered_bootstrap(a, b, clusters, n_boot: int = 2000, seed=0) -> dict:
     if labels.ndim != 1 or len(labels) != len(a):
         raise ValueError(f"clusters must give one label per unit: {len(a)} units, "
                          f"clusters of shape {labels.shape}")
-    names, inverse = np.unique(labels, return_inverse=True)
+    names, inverse, times = _cluster_draws(labels, n_boot, seed, "bootstrap")
     k = len(names)
-    if k < 2:
-        raise ValueError(f"a clustered bootstrap needs at least 2 clusters, got {k}")
     count = np.bincount(inverse, minlength=k).astype(np.float64)
     sum_a = np.bincount(inverse, weights=a, minlength=k)
     sum_b = np.bincount(inverse, weights=b, minlength=k)
-    rng = np.random.default_rng(seed)
-    idx = rng.integers(0, k, size=(n_boot, k))
-    # times each cluster was drawn, per resample: (n_boot, k)
-    times = np.zeros((n_boot, k))
-    np.add.at(times, (np.arange(n_boot)[:, None], idx), 1.0)
     n_star, a_star, b_star = times @ count, times @ sum_a, times @ sum_b
     boot_d = (a_star - b_star) / n_star
     boot_r = (a_star / n_star) / np.maximum(b_star / n_star, _TINY)
@@ -168,6 +177,29 @@ def clustered_bootstrap(a, b, clusters, n_boot: int = 2000, seed=0) -> dict:
     return {"n": int(len(a)), "n_clusters": int(k), "mean_diff": float(d.mean()),
             "diff_ci95": _ci95(boot_d), "ratio": ratio_of_means(a, b),
             "ratio_ci95": _ci95(boot_r), "a_better": float((d < 0).mean())}
+
+
+def clustered_mean(values, clusters, n_boot: int = 2000, seed=0) -> dict:
+    """The mean of ``values`` (one per unit, e.g. per image) with a bootstrap 95% interval
+    over ``clusters`` (one label per unit; at least 2 clusters): each resample draws the K
+    clusters with replacement and takes the image-weighted mean of the drawn units, as
+    :func:`clustered_bootstrap` does. Returns ``mean``, ``ci95``, ``n``, ``n_clusters`` and
+    ``cluster_means`` (label -> mean of its units, labels sorted)."""
+    v = np.asarray(values, dtype=np.float64).ravel()
+    labels = np.asarray(clusters)
+    if labels.ndim != 1 or len(labels) != len(v):
+        raise ValueError(f"clusters must give one label per unit: {len(v)} units, "
+                         f"clusters of shape {labels.shape}")
+    if not np.all(np.isfinite(v)):
+        raise ValueError("clustered_mean: the values must be finite")
+    names, inverse, times = _cluster_draws(labels, n_boot, seed, "interval")
+    k = len(names)
+    count = np.bincount(inverse, minlength=k).astype(np.float64)
+    total = np.bincount(inverse, weights=v, minlength=k)
+    boot = (times @ total) / (times @ count)
+    return {"mean": float(v.mean()), "ci95": _ci95(boot), "n": int(len(v)),
+            "n_clusters": int(k),
+            "cluster_means": {str(n): float(t / c) for n, t, c in zip(names, total, count)}}
 
 
 def t_interval(values, level: float = 0.95) -> list[float]:

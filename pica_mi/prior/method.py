@@ -9,7 +9,12 @@ stronger than on ``u`` (``lambda_v > lambda_u``), so that what the people share 
 the generator and ``u``, and ``v`` keeps only the expression. Loss: the mean squared error of
 ``ray_grid^2`` stratified rays of each of ``batch_size`` images (composited over the
 capture's background plate), plus ``lambda_u mean(u^2) + lambda_v mean(v^2)`` over the
-batch's latents. Not adversarial: with no discriminator a latent that explains one person's
+batch's latents, plus (``lambda_lpips > 0``, every ``lpips_every`` steps) ``lambda_lpips``
+times the LPIPS distance (:class:`pica_mi.metrics.lpips.LPIPS`, on sRGB) of one
+``lpips_patch`` x ``lpips_patch`` patch of the first image of the step, its pixels
+``lpips_stride`` apart and its centre on the head mask (:func:`patch_pixels`): a
+perceptual term needs neighbouring pixels, which the stratified rays never are. Not
+adversarial: with no discriminator a latent that explains one person's
 views cannot be traded for a sharper but wrong face, and the fit is stable on 2 cores.
 
 Data: a corpus (``synth --preset prior``) through PVA's data manager and splits: held-out
@@ -28,7 +33,8 @@ from torch import nn
 import pica_mi
 from pica_mi.prior.generator import TriplaneGenerator, TriplaneGeneratorConfig
 
-__all__ = ["PriorConfig", "PriorModel", "PriorMethod"]
+__all__ = ["PriorConfig", "PriorModel", "PriorMethod", "prior_splits", "patch_pixels",
+           "srgb_torch"]
 
 
 @dataclass(frozen=True)
@@ -41,19 +47,35 @@ class PriorConfig:
     latent_init_std: float = 0.1
     n_heldout_identities: int = 8
     n_heldout_cameras: int = 2
+    n_train_identities: int = 0
     seed: int = 0
     iters: int = 20000
     lr: float = 2e-3
     lr_final: float = 0.1
+    lambda_lpips: float = 0.0
+    lpips_patch: int = 32
+    lpips_stride: int = 2
+    lpips_every: int = 1
+    lpips_net: str = "alex"
 
     def __post_init__(self):
         if isinstance(self.generator, dict):
             object.__setattr__(self, "generator", TriplaneGeneratorConfig(**self.generator))
-        for name in ("batch_size", "ray_grid", "iters"):
+        for name in ("batch_size", "ray_grid", "iters", "lpips_stride", "lpips_every"):
             if getattr(self, name) < 1:
                 raise ValueError(f"PriorConfig.{name} must be >= 1, got {getattr(self, name)}")
-        if self.lambda_u < 0 or self.lambda_v < 0:
-            raise ValueError("PriorConfig: lambda_u and lambda_v must be >= 0")
+        if self.n_train_identities < 0:
+            raise ValueError("PriorConfig.n_train_identities must be >= 0 (0: all), got "
+                             f"{self.n_train_identities}")
+        if self.lambda_u < 0 or self.lambda_v < 0 or self.lambda_lpips < 0:
+            raise ValueError("PriorConfig: lambda_u, lambda_v and lambda_lpips must be >= 0")
+        if self.lambda_lpips > 0:
+            from pica_mi.metrics.lpips import min_image_side
+
+            side = min_image_side(self.lpips_net)
+            if self.lpips_patch < side:
+                raise ValueError(f"PriorConfig.lpips_patch must be >= {side} for LPIPS-"
+                                 f"{self.lpips_net}, got {self.lpips_patch}")
 
     def to_json(self) -> dict:
         return dataclasses.asdict(self)
@@ -62,6 +84,55 @@ class PriorConfig:
     def from_json(cls, data: dict) -> PriorConfig:
         names = {f.name for f in dataclasses.fields(cls)}
         return cls(**{k: v for k, v in data.items() if k in names})
+
+
+def patch_pixels(rng: np.random.Generator, width: int, height: int, size: int, stride: int,
+                 mask: np.ndarray | None = None) -> np.ndarray:
+    """(size^2,) flat indices ``y W + x`` of a ``size`` x ``size`` patch, its pixels ``stride``
+    apart, row by row; its centre a random pixel of ``mask > 0.5`` (anywhere when the mask is
+    None or empty), moved so that the patch lies inside the image. ValueError when the patch
+    is larger than the image."""
+    span = (size - 1) * stride + 1
+    if span > width or span > height:
+        raise ValueError(f"a {size} x {size} patch at stride {stride} spans {span} pixels, "
+                         f"more than the {width} x {height} image")
+    on = np.flatnonzero(np.asarray(mask) > 0.5) if mask is not None else np.empty(0, int)
+    centre = int(on[rng.integers(len(on))]) if len(on) else int(rng.integers(width * height))
+    cy, cx = divmod(centre, width)
+    x0 = int(np.clip(cx - span // 2, 0, width - span))
+    y0 = int(np.clip(cy - span // 2, 0, height - span))
+    ys = y0 + stride * np.arange(size)
+    xs = x0 + stride * np.arange(size)
+    return (ys[:, None] * width + xs[None, :]).ravel().astype(np.int64)
+
+
+def srgb_torch(linear: torch.Tensor) -> torch.Tensor:
+    """The sRGB encoding of LINEAR values in [0, 1] (clamped), differentiable."""
+    x = linear.clamp(0.0, 1.0)
+    return torch.where(x <= 0.0031308, 12.92 * x,
+                       1.055 * x.clamp_min(0.0031308) ** (1.0 / 2.4) - 0.055)
+
+
+def prior_splits(names: list[str], capture, cfg: PriorConfig):
+    """The prior's splits of a corpus of ``names``: held-out people and cameras as PVA
+    chooses them (so the held-out people depend only on the seed and their count), then, with
+    ``n_train_identities`` > 0, a seeded subset of that many of the remaining people trained
+    on (a smaller prior with the same test people)."""
+    from pica_mi.pva.datamanager import make_pva_splits
+
+    splits = make_pva_splits(names, capture, cfg.n_heldout_identities, cfg.n_heldout_cameras,
+                             0, 0, cfg.seed)
+    n = cfg.n_train_identities
+    if n:
+        people = splits.train_identities
+        if n > len(people):
+            raise ValueError(f"--train-identities {n}: only {len(people)} people are left "
+                             f"after holding out {len(splits.heldout_identities)}")
+        keep = set(np.random.default_rng([cfg.seed, 34]).choice(people, n, replace=False)
+                   .tolist())
+        splits = dataclasses.replace(splits,
+                                     train_identities=[p for p in people if p in keep])
+    return splits
 
 
 class PriorModel(nn.Module):
@@ -84,7 +155,7 @@ class PriorMethod:
     """A corpus, its splits and a :class:`PriorConfig`, as the trainer's method."""
 
     def __init__(self, corpus_dir, cfg: PriorConfig, splits=None):
-        from pica_mi.pva.datamanager import PVADataManager, make_pva_splits, read_corpus
+        from pica_mi.pva.datamanager import PVADataManager, read_corpus
 
         self.cfg = cfg
         self.device = pica_mi.device()
@@ -92,15 +163,20 @@ class PriorMethod:
             from pica_mi.capture import Capture
 
             root, names = read_corpus(corpus_dir)
-            splits = make_pva_splits(names, Capture.open(root / names[0]),
-                                     cfg.n_heldout_identities, cfg.n_heldout_cameras, 0, 0,
-                                     cfg.seed)
+            splits = prior_splits(names, Capture.open(root / names[0]), cfg)
         self.data = PVADataManager(corpus_dir, splits)
         self.people = list(splits.train_identities)
         self.segments = list(splits.train_segments)
         self.model = PriorModel(cfg, len(self.people), len(self.segments)).to(self.device)
         self.samples_per_step = cfg.batch_size * cfg.ray_grid ** 2
         self._plates: dict = {}
+        self.lpips = None
+        if cfg.lambda_lpips > 0:
+            from pica_mi.metrics.lpips import LPIPS
+
+            W, H = self.data.size
+            patch_pixels(np.random.default_rng(0), W, H, cfg.lpips_patch, cfg.lpips_stride)
+            self.lpips = LPIPS(cfg.lpips_net)      # fails now when the weights are missing
 
     def plate(self, person: str, cam: str) -> torch.Tensor:
         """(H, W, 3) the capture's background plate of ``cam`` (black without one)."""
@@ -145,6 +221,12 @@ class PriorMethod:
             batch.append((p, e, frame, cam, grid_pixels(rng, W, H, cfg.ray_grid),
                           int(rng.integers(2 ** 31))))
         mine = dist.shard(batch)         # this process's share under data parallelism
+        patch = None
+        if self.lpips is not None and step % cfg.lpips_every == 0 and mine:
+            p, e, frame, cam = mine[0][:4]
+            patch = patch_pixels(np.random.default_rng([cfg.seed, step, dist.rank()]), W, H,
+                                 cfg.lpips_patch, cfg.lpips_stride,
+                                 d.mask(self.people[p], self.segments[e], frame, cam))
         sq, loss = 0.0, 0.0
         used_p, used_e = [], []
         for slot, (p, e, frame, cam, pixels, seed) in enumerate(mine):
@@ -159,8 +241,22 @@ class PriorMethod:
         u = self.model.u[used_p]
         v = self.model.v[used_p, used_e]
         reg = cfg.lambda_u * u.pow(2).mean() + cfg.lambda_v * v.pow(2).mean()
-        return {"loss": loss + reg, "l2": loss.detach(), "latent_prior": reg.detach(),
-                "psnr_linear": float(-10 * np.log10(max(sq, 1e-12)))}
+        out = {"loss": loss + reg, "l2": loss.detach(), "latent_prior": reg.detach(),
+               "psnr_linear": float(-10 * np.log10(max(sq, 1e-12)))}
+        if patch is not None:
+            p, e, frame, cam, _, seed = mine[0]
+            P = cfg.lpips_patch
+            pred = self.render(p, e, frame, cam, patch, seed=seed + 1, slot=len(mine))["rgb"]
+            gt = d.image(self.people[p], self.segments[e], frame, cam).reshape(-1, 3)[
+                torch.from_numpy(patch)].to(self.device)
+
+            def nchw(x):
+                return srgb_torch(x).reshape(P, P, 3).permute(2, 0, 1)[None]
+
+            lp = self.lpips(nchw(gt), nchw(pred))[0]
+            out["loss"] = out["loss"] + cfg.lambda_lpips * lp
+            out["lpips_patch"] = lp.detach()
+        return out
 
     @torch.no_grad()
     def random_ws(self, n: int, seed: int = 0) -> list:

@@ -8,6 +8,7 @@
 """
 from __future__ import annotations
 
+import dataclasses
 import json
 from pathlib import Path
 
@@ -24,15 +25,15 @@ RUN_FILE = PRIOR_FILE
 def create_run(corpus_dir, run_dir, cfg: PriorConfig, seed: int = 0) -> PriorMethod:
     """Choose and record the splits and the configuration, and build the method (seeded)."""
     from pica_mi.capture import Capture
-    from pica_mi.pva.datamanager import corpus_path, make_pva_splits, read_corpus
+    from pica_mi.prior.method import prior_splits
+    from pica_mi.pva.datamanager import corpus_path, read_corpus
 
     root, names = read_corpus(corpus_dir)
     run_dir = Path(run_dir)
     if (run_dir / RUN_FILE).exists():
         raise ValueError(f"{run_dir} already holds a prior; use --resume or another --out")
     first = Capture.open(root / names[0])
-    splits = make_pva_splits(names, first, cfg.n_heldout_identities, cfg.n_heldout_cameras,
-                             0, 0, seed)
+    splits = prior_splits(names, first, dataclasses.replace(cfg, seed=seed))
     torch.manual_seed(seed)
     method = PriorMethod(root, cfg, splits)           # reads the corpus: fail first
     run_dir.mkdir(parents=True, exist_ok=True)

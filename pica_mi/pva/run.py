@@ -18,8 +18,8 @@ import torch
 
 from pica_mi.io import atomic_write_text
 from pica_mi.pva.config import PVARunConfig
-from pica_mi.pva.datamanager import (PVA_SPLITS, PVASplits, corpus_path, make_pva_splits,
-                                     read_corpus, run_corpus)
+from pica_mi.pva.datamanager import (PVA_SPLITS, PVASplits, corpus_path, frontal_order,
+                                     make_pva_splits, read_corpus, run_corpus)
 from pica_mi.pva.method import PVAMethod
 from pica_mi.train.runs import data_signature, load_newest_weights, read_run_file
 
@@ -42,6 +42,13 @@ def create_run(corpus_dir, run_dir, cfg: PVARunConfig, seed: int = 0,
         splits = make_pva_splits(names, first, cfg.n_heldout_identities, cfg.n_heldout_cameras,
                                  cfg.n_heldout_segments, cfg.conditioning_pool, seed)
     else:
+        if not splits.conditioning_cameras:
+            # a prior's splits (pica-mi fit prior) have no conditioning pool: the most
+            # frontal of their training cameras become it, the held-out sets stay
+            train = [c for c in splits.train_cameras if c in first.cameras]
+            splits = replace(splits, conditioning_cameras=frontal_order(first.cameras, train)[
+                :cfg.conditioning_pool], extra={**splits.extra, "pool": "most frontal training "
+                                                                        "cameras"})
         splits.check_against(names, first)
         if max(cfg.train_views) > len(splits.conditioning_cameras):
             raise ValueError(f"train_views {cfg.train_views} exceed the splits' conditioning "

@@ -52,7 +52,9 @@ def add_arguments(parser) -> None:
     parser.add_argument("--splits-from", default=None, metavar="RUN",
                         help="take the held-out identities, cameras, segments and conditioning "
                              "pool from another run (its splits.json, or that file itself), so "
-                             "runs of other seeds or models share one test set")
+                             "runs of other seeds or models share one test set; from a prior "
+                             "(fit prior), which has no pool, the --conditioning-pool most "
+                             "frontal of its training cameras")
     parser.add_argument("--train-on-rest", action="store_true",
                         help="with --splits-from: train on every identity of the corpus that "
                              "those splits do not hold out (more people, the same test set)")

@@ -7,8 +7,8 @@ import pytest
 from scipy.stats import t
 
 from pica_mi.metrics.report import paired_comparison, paired_table, seed_table
-from pica_mi.metrics.stats import (clustered_bootstrap, match_by_name, paired_bootstrap,
-                                   ratio_of_means, t_interval)
+from pica_mi.metrics.stats import (clustered_bootstrap, clustered_mean, match_by_name,
+                                   paired_bootstrap, ratio_of_means, t_interval)
 
 
 # ---------------------------------------------------------------------------- t interval
@@ -186,3 +186,24 @@ def test_seed_table_row():
     assert lines[1] == "|---|---|---|---|---|---|---|---|---|---|"
     assert lines[2] == ("| `a0`, `a1` | `b0`, `b1` | 1 | 0, 1 | -1.00, +0.50 | -0.25 | "
                         "[-9.78, +9.28] | 0.990 | [0.900, 1.080] | 1 of 2 |")
+
+
+def test_clustered_mean_resamples_people_not_images():
+    """Equal clusters: the interval is the bootstrap of the cluster means with the same draws;
+    the mean and per-cluster means are exact; one cluster is refused."""
+    means = np.array([20.0, 24.0, 22.0, 30.0])
+    people = np.array(["a", "b", "c", "d"])
+    values = np.repeat(means, 3) + np.tile([-1.0, 0.0, 1.0], 4)
+    c = clustered_mean(values, np.repeat(people, 3), n_boot=400, seed=2)
+    idx = np.random.default_rng(2).integers(0, 4, size=(400, 4))
+    ref = np.percentile(means[idx].mean(1), [2.5, 97.5])
+    assert c["mean"] == pytest.approx(24.0) and c["n"] == 12 and c["n_clusters"] == 4
+    assert c["ci95"] == pytest.approx(list(ref), rel=1e-12)
+    assert c["cluster_means"] == pytest.approx({"a": 20.0, "b": 24.0, "c": 22.0, "d": 30.0})
+    image_level = np.percentile(values[np.random.default_rng(2).integers(0, 12, (400, 12))]
+                                .mean(1), [2.5, 97.5])
+    assert c["ci95"][1] - c["ci95"][0] > image_level[1] - image_level[0]
+    with pytest.raises(ValueError, match="at least 2 clusters"):
+        clustered_mean([1.0, 2.0], ["a", "a"])
+    with pytest.raises(ValueError, match="one label per unit"):
+        clustered_mean([1.0, 2.0], ["a"])
