@@ -39,13 +39,23 @@ def main() -> None:
     if sps0:
         samples_per_step = sps * typical
         startup = first["step"] * samples_per_step / sps0 - first["step"] * typical
+    fit_minutes = None
+    newest = sorted((run / "checkpoints").glob("step_*.pt"))
+    if newest:
+        import torch
+
+        state = torch.load(newest[-1], map_location="cpu", weights_only=False)
+        seconds = (state.get("extra") or {}).get("trainer", {}).get("fit_seconds")
+        fit_minutes = None if seconds is None else round(seconds / 60.0, 2)
     keys = [k for k in records[-1] if k not in ("step", "time")]
     summary = {k: {"first": records[0].get(k), "last": records[-1].get(k)} for k in keys}
     print(f"{run}: {int(steps[-1])} steps, {1000 * float(np.median(per_step)):.0f} ms per step "
-          f"(median), start-up {startup:.1f} s, {pauses} resume(s)")
+          f"(median), start-up {startup:.1f} s, {pauses} resume(s), fitted for "
+          f"{fit_minutes} min")
     write_result(args.json, "run_summary", f"training of {run.name}",
                  1000 * float(np.median(per_step)), unit="ms per step",
-                 steps=int(steps[-1]), startup_s=startup, resumes=pauses, scalars=summary)
+                 steps=int(steps[-1]), startup_s=startup, resumes=pauses, fit_minutes=fit_minutes,
+                 scalars=summary)
 
 
 if __name__ == "__main__":
