@@ -7,7 +7,8 @@ cameras (:func:`input_cameras`) are inverted into W+ with the generator frozen, 
 generator is tuned around that pivot (PTI, :mod:`pica_mi.prior.invert`). Both are scored
 at cameras the person was never seen from, on 8-bit sRGB over the head mask, as every
 ``eval``: the prior's held-out cameras (``heldout_cameras``, the headline) and every other
-camera but the inputs (``other_cameras``). Optional reference runs (PVA, cNeRF: ``pica-mi fit
+camera but the inputs (``other_cameras``; with references, their input cameras are left
+out too, so that every method is scored on views none of them saw). Optional reference runs (PVA, cNeRF: ``pica-mi fit
 pva --corpus`` on the same corpus, with the same people held out) render the same frames at
 the same cameras from ``reference_views`` input views.
 
@@ -166,7 +167,8 @@ def heldout_report(method, cfg: HeldoutConfig, out, prior_dir=None, references=N
     inputs = input_cameras(d, cfg.n_views, cfg.frontal_pool)
     ref_inputs = input_cameras(d, cfg.reference_views, cfg.frontal_pool)
     refs = _open_references(references or {}, people, corpus_dir)
-    targets = [c for c in d.camera_ids if c not in inputs]
+    inputs_of_any = set(inputs) | (set(ref_inputs) if refs else set())
+    targets = [c for c in d.camera_ids if c not in inputs_of_any]
     if not targets:
         raise ValueError("every camera is an input: nothing left to score")
     out = Path(out)

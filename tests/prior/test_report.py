@@ -110,12 +110,15 @@ def test_references_render_the_same_cameras_and_must_not_know_the_people(corpus4
     data = heldout_report(method, _config(max_people=1, reference_views=2), tmp_path / "a",
                           references={"pva": "RUN"}, lpips=None, progress=False)
     assert data["people"] == people[:1]
-    assert len(seen) == len(d.camera_ids) - 1
+    ref_inputs = data["reference_input_cameras"]
+    assert len(set(ref_inputs)) == 2 and ref_inputs[0] == data["input_cameras"][0]
+    assert len(seen) == len(d.camera_ids) - 2          # no method is scored at any input
     assert {s.target for s in seen} == set(data["other_cameras"])
-    assert all(s.conditioning == data["reference_input_cameras"] for s in seen)
-    assert len(set(data["reference_input_cameras"])) == 2
+    assert not set(ref_inputs) & set(data["other_cameras"])
+    assert all(s.conditioning == ref_inputs for s in seen)
     ref = data["summary"]["pva"]["other_cameras"]
-    assert ref["n_images"] == len(d.camera_ids) - 1 and ref["psnr"]["ci95"] is None
+    assert ref["n_images"] == len(d.camera_ids) - 2 and ref["psnr"]["ci95"] is None
+    assert data["summary"]["inversion"]["other_cameras"]["n_images"] == ref["n_images"]
 
     monkeypatch.setattr(pva_run, "open_run", lambda run, **kw: stub(people[1:]))
     with pytest.raises(ValueError, match="was trained on"):
