@@ -33,9 +33,7 @@ def main() -> int:
     from pica_mi.prior.method import PriorConfig, PriorMethod
 
     variant = pica_mi.set_variant()
-    if args.threads:
-        torch.set_num_threads(args.threads)
-        dr.set_thread_count(args.threads)
+    pica_mi.set_threads(args.threads)
     methods, opts, rngs, times = {}, {}, {}, {}
     for label, weight in (("l2", 0.0), ("l2+lpips", 1.0)):
         torch.manual_seed(0)

@@ -115,9 +115,7 @@ def main() -> None:
     variant = pica_mi.set_variant()
     import drjit as dr
 
-    if args.threads:
-        torch.set_num_threads(args.threads)
-        dr.set_thread_count(args.threads)
+    pica_mi.set_threads(args.threads)
     from pica_mi import methods
     from pica_mi.cli.main import build_parser
 

@@ -10,13 +10,13 @@ variants, else the CPU): where models and the tensors handed to Dr.Jit live.
 from __future__ import annotations
 
 from pica_mi.variant import (LLVMVersionError, check_llvm, choose_variant, device,
-                             prefer_system_llvm, set_variant)
+                             prefer_system_llvm, set_threads, set_variant)
 
 prefer_system_llvm()
 
 __version__ = "0.1.0"
-__all__ = ["set_variant", "choose_variant", "check_llvm", "device", "LLVMVersionError",
-           "__version__"]
+__all__ = ["set_variant", "set_threads", "choose_variant", "check_llvm", "device",
+           "LLVMVersionError", "__version__"]
 
 
 def _register_if_variant_set() -> None:

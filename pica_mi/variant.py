@@ -132,6 +132,16 @@ def set_variant(requested: str | None = None) -> str:
     return variant
 
 
+def set_threads(n: int | None) -> None:
+    """Use ``n`` CPU threads in PyTorch and Dr.Jit (None or 0: leave both as they are)."""
+    if n:
+        import drjit as dr
+        import torch
+
+        torch.set_num_threads(n)
+        dr.set_thread_count(n)
+
+
 def device():
     """The ``torch.device`` where PyTorch tensors that meet Dr.Jit arrays must live.
 

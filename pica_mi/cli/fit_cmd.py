@@ -74,12 +74,7 @@ def run(args) -> int:
     pica_mi.set_variant(args.variant)
     dist.init_from_env()
     try:
-        if args.threads:
-            import drjit as dr
-            import torch
-
-            torch.set_num_threads(args.threads)
-            dr.set_thread_count(args.threads)
+        pica_mi.set_threads(args.threads)
         method = _set_up(spec, args, out)
         final = Trainer(out, method, methods.trainer_config(spec, method.cfg, args)).fit(
             resume=args.resume)

@@ -169,12 +169,7 @@ def report(args) -> int:
             raise ValueError(f"reference label {label!r} is taken")
         refs[label] = path
     pica_mi.set_variant(args.variant)
-    if args.threads:
-        import drjit as dr
-        import torch
-
-        torch.set_num_threads(args.threads)
-        dr.set_thread_count(args.threads)
+    pica_mi.set_threads(args.threads)
     method = open_prior(args.prior, corpus_dir=args.corpus)
     heldout_report(method, cfg, out, prior_dir=args.prior, references=refs,
                    corpus_dir=args.corpus, lpips=None if args.lpips == "none" else args.lpips,
