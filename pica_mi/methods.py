@@ -37,7 +37,8 @@ from dataclasses import dataclass
 from pathlib import Path
 
 ENTRY_POINT_GROUP = "pica_mi.methods"
-BUILTIN_SPECS = ("pica_mi.pica.spec", "pica_mi.pva.spec", "pica_mi.prior.spec")
+BUILTIN_SPECS = ("pica_mi.pica.spec", "pica_mi.pva.spec", "pica_mi.prior.spec",
+                 "pica_mi.hfagp.spec")
 
 
 @dataclass(frozen=True)

@@ -36,6 +36,7 @@ class World:
     pose_camera: str  # its camera
     noface: Path      # a short video of noise (no face), with no audio
     empty_video: Path  # a 0-byte .mp4
+    prior: Path       # a tiny untrained prior (prior.json + generator.pt)
 
     def fill(self, text: str) -> str:
         return text.format(**{k: str(v) for k, v in self.__dict__.items()})
@@ -201,6 +202,26 @@ COMMANDS: dict[str, list[tuple[str, list[str], str]]] = {
         ("out not empty", ["fit", "prior", "--corpus", "{corpus}", "--out", "{full}"],
          "{full}"),
     ],
+    "fit monocular": [
+        ("no video", ["fit", "monocular", "--out", "{missing}"], "--video"),
+        ("no prior", ["fit", "monocular", "--video", "{capture}", "--out", "{missing}"],
+         "--prior"),
+        ("not a prior", ["fit", "monocular", "--video", "{capture}", "--prior", "{empty}",
+                         "--out", "{missing}"], "{empty}"),
+        ("a PVA run, not a prior", ["fit", "monocular", "--video", "{capture}", "--prior",
+                                    "{pva}", "--out", "{missing}"], "{pva}"),
+        ("a corpus, not a video", ["fit", "monocular", "--video", "{corpus}", "--prior",
+                                   "{prior}", "--out", "{missing}"], "{corpus}"),
+        ("k 0", ["fit", "monocular", "--video", "{capture}", "--prior", "{prior}", "--k", "0",
+                 "--out", "{missing}"], "k must be"),
+        ("encoder size 24", ["fit", "monocular", "--video", "{capture}", "--prior", "{prior}",
+                             "--encoder-size", "24", "--out", "{missing}"], "power of two"),
+        ("audio driver, video without sound", ["fit", "monocular", "--video", "{capture}",
+                                               "--prior", "{prior}", "--driver", "audio",
+                                               "--out", "{missing}"], "audio"),
+        ("out not empty", ["fit", "monocular", "--video", "{capture}", "--prior", "{prior}",
+                           "--out", "{full}"], "{full}"),
+    ],
     "invert": [
         ("not a prior", ["invert", "{empty}", "--images", "{plain}", "--cameras", "x",
                          "--out", "{missing}"], "{empty}"),
@@ -307,9 +328,12 @@ def world(tmp_path_factory, variant_name) -> World:
     empty_video.write_bytes(b"")
     person = sorted(p for p in corpus.iterdir() if p.is_dir())[0]
     pose_image = sorted((person / "images").rglob("*.png"))[0]
+    from pica_mi.hfagp.spec import tiny_prior
+
+    prior = tiny_prior(root / "prior")
     return World(root, capture, corpus, root / "pica", root / "pva", broken, nockpt, other,
                  plain, full, empty, root / "missing", pose8, pose_image,
-                 pose_image.parent.name, noface, empty_video)
+                 pose_image.parent.name, noface, empty_video, prior)
 
 
 def _noise_video(path: Path, frames: int = 6, size: int = 96) -> None:

@@ -75,6 +75,23 @@ def identity_weights(head, index: int, seed: int) -> np.ndarray:
     return np.clip(w, -2.0, 2.0)
 
 
+def hair_setup(cfg, head, id_w: np.ndarray, seed: int):
+    """``(weights, scalp centre, HairVolume)`` of person ``id_w``'s hair shells
+    (:func:`pica_mi.synth.hair.displace_hair`'s arguments after the vertices), or None when
+    ``cfg.hair_volume`` is off; ValueError for a head without a ``hair`` part."""
+    from pica_mi.synth.hair import hair_volume, hair_weights, scalp_center
+
+    if not cfg.hair_volume:
+        return None
+    if "hair" not in head.parts:
+        raise ValueError(f"hair_volume needs a head with a 'hair' part; {cfg.head} has "
+                         f"{sorted(head.parts)}")
+    neutral = head.shape(identity=id_w, expression={})
+    volume = hair_volume(seed)
+    return (hair_weights(neutral, head.parts["hair"], volume.ramp_mm),
+            scalp_center(neutral, head.parts["hair"]), volume)
+
+
 class CaptureStage:
     """One person on the stage: the head mesh in Mitsuba, the lights, the cameras."""
 
@@ -265,7 +282,7 @@ def _write_json(path: Path, data: dict) -> None:
 def _synthesize_identity(cfg: SynthConfig, head, coarse, index: int, out: Path, progress: bool):
     from pica_mi.capture.multiface import MultifaceWriter
     from pica_mi.synth.albedo import make_albedo
-    from pica_mi.synth.hair import displace_hair, hair_volume, hair_weights, scalp_center
+    from pica_mi.synth.hair import displace_hair
     from pica_mi.synth.styles import style_params
     from pica_mi.synth.rig import dome_rig
     from pica_mi.synth.stage import background_image, camera_colours
@@ -286,15 +303,7 @@ def _synthesize_identity(cfg: SynthConfig, head, coarse, index: int, out: Path, 
     backgrounds = [background_image(cfg.width, cfg.height, cfg.seed * 100 + k)
                    for k in range(len(cameras))]
     schedule = frame_schedule(cfg, head.expression_names, rng)
-    hair = None
-    if cfg.hair_volume:
-        if "hair" not in head.parts:
-            raise ValueError(f"hair_volume needs a head with a 'hair' part; {cfg.head} has "
-                             f"{sorted(head.parts)}")
-        neutral = head.shape(identity=id_w, expression={})
-        volume = hair_volume(seed)
-        hair = (hair_weights(neutral, head.parts["hair"], volume.ramp_mm),
-                scalp_center(neutral, head.parts["hair"]), volume)
+    hair = hair_setup(cfg, head, id_w, seed)
 
     writer = MultifaceWriter(out)
     writer.write_cameras(cameras)

@@ -209,7 +209,10 @@ def synthesize_talking_head(cfg: SynthConfig, out: str | Path, progress: bool = 
     from pica_mi.capture.audio import feature_description, write_wav
     from pica_mi.capture.multiface import MultifaceWriter
     from pica_mi.synth.albedo import make_albedo
-    from pica_mi.synth.capture_stage import CaptureStage, _load_heads, identity_weights
+    from pica_mi.synth.capture_stage import (CaptureStage, _load_heads, hair_setup,
+                                             identity_weights)
+    from pica_mi.synth.hair import displace_hair
+    from pica_mi.synth.styles import style_params
     from pica_mi.synth.rig import dome_rig
     from pica_mi.synth.speech import SAMPLE_RATE
     from pica_mi.synth.stage import background_image, camera_colours
@@ -230,6 +233,7 @@ def synthesize_talking_head(cfg: SynthConfig, out: str | Path, progress: bool = 
     seed = cfg.seed * 1000
     id_w = identity_weights(head, 0, cfg.seed)
     albedo = make_albedo(head, seed=seed, size=cfg.albedo_size, styles=cfg.styles)
+    hair = hair_setup(cfg, head, id_w, seed)
     main = dome_rig(1, cfg.width, cfg.height, radius=700.0, cap_deg=1.0, fov_y_deg=26.0,
                     seed=cfg.seed, first_id=0)[0]
     cameras = [main] + offview_cameras(main, cfg.width, cfg.height)
@@ -264,6 +268,8 @@ def synthesize_talking_head(cfg: SynthConfig, out: str | Path, progress: bool = 
         segment, frame, pose = f["segment"], f["frame"], f["head_pose"]
         f_index = int(frame)
         dense = head.shape(identity=id_w, expression=f["expression"])
+        if hair is not None:
+            dense = displace_hair(dense, *hair)
         stage.set_shape(dense @ pose[:, :3].T + pose[:, 3])
         main_image = main_mask = None
         for cid in f["cameras"]:
@@ -329,6 +335,8 @@ def synthesize_talking_head(cfg: SynthConfig, out: str | Path, progress: bool = 
         "identity": {"index": 0, "seed": seed,
                      "weights": {n: float(w) for n, w in zip(head.identity_names, id_w) if w}},
         "albedo_seed": seed,
+        "styles": style_params(seed).to_json() if cfg.styles else None,
+        "hair_volume": hair[2].to_json() if hair is not None else None,
         "clips": clips_meta,
         "frames": frames_meta,
         "camera_frames": camera_frames,

@@ -50,6 +50,9 @@ class Method(Protocol):
         update moving averages. Default: nothing."""
         return None
 
+    # optional: lr_scales(step) -> {param_groups prefix ("" the default group): multiplier
+    # >= 0} for this step, e.g. a stage that freezes one group (pica_mi.hfagp)
+
     def log_images(self, step: int) -> dict[str, np.ndarray]:
         """Images to log at ``step``: name -> ``(H, W, 3)`` float32 linear RGB in [0, 1].
 

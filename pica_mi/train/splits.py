@@ -10,6 +10,8 @@ some of them (``MethodSpec.splits``) and writes their meanings into its run's ``
 * ``heldout-expressions``: training cameras x segments never trained on (unseen expressions
   from seen views);
 * ``unseen-identities``: people never trained on, at held-out cameras, every segment.
+* ``heldout-frames``: frames of a monocular video never trained on, at its camera;
+* ``off-view``: those held-out frames from other viewpoints (where the capture has them).
 
 :class:`Splits` / :func:`make_splits` are the cameras-and-segments splits of one capture
 (PiCA); a multi-person corpus adds identities and a conditioning pool
@@ -34,6 +36,8 @@ SPLIT_VOCABULARY = {
     "heldout-expressions": "training cameras x segments never trained on (unseen expressions "
                            "from seen views)",
     "unseen-identities": "people never trained on, at held-out cameras, every segment",
+    "heldout-frames": "frames of a monocular video never trained on, at the video's camera",
+    "off-view": "the held-out frames of a monocular video from other viewpoints",
 }
 SPLIT_NAMES = ("train", "heldout-cameras", "heldout-expressions")
 

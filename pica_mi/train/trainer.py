@@ -16,6 +16,11 @@ optional gradient clipping, ``optimizer.step()``, ``optimizer.zero_grad(set_to_n
 all of that. Logged scalars are means over the steps since the previous log (the partial sums
 are checkpointed, so a resumed run logs the same values as an uninterrupted one).
 
+The learning rate of a parameter group at step ``s`` is ``lr(s) * param_groups[prefix] *
+method.lr_scales(s)[prefix]``: the decay, the group's fixed multiplier, and the method's
+stage multiplier where the method has ``lr_scales`` (a group it does not name keeps 1;
+HFA-GP's ``generator.`` group is 0 in its first stage).
+
 Under ``torchrun`` (see :mod:`pica_mi.train.distributed`) gradients and logged scalars are
 averaged over the processes after ``backward``, stop decisions (``max_minutes``, SIGINT) are
 shared, and only rank 0 writes the run folder.
@@ -160,8 +165,22 @@ class Trainer:
             dist.all_reduce_mean([shared])
             seconds = float(shared)
         lr = self._lr_at(step, seconds)
+        scales = self._stage_scales(step)
         for g, mult in zip(self.optimizer.param_groups, self._group_mults):
-            g["lr"] = lr * mult
+            g["lr"] = lr * mult * scales.get(g["group"], 1.0)
+
+    def _stage_scales(self, step: int) -> dict[str, float]:
+        """The method's per-group multipliers of ``step`` (``method.lr_scales``), checked."""
+        hook = getattr(self.method, "lr_scales", None)
+        if not callable(hook):
+            return {}
+        scales = {str(k): float(v) for k, v in hook(step).items()}
+        unknown = sorted(set(scales) - {g["group"] for g in self.optimizer.param_groups})
+        if unknown or any(not math.isfinite(v) or v < 0 for v in scales.values()):
+            raise ValueError(f"{type(self.method).__name__}.lr_scales({step}) must map "
+                             f"optimiser groups ({[g['group'] for g in self.optimizer.param_groups]}"
+                             f") to multipliers >= 0, got {scales}")
+        return scales
 
     def _apply_config_hyperparameters(self) -> None:
         for g, mult in zip(self.optimizer.param_groups, self._group_mults):
@@ -397,7 +416,7 @@ class Trainer:
                 if not math.isfinite(grad_norm):
                     fail(s, "gradient norm", {**values, "grad_norm": grad_norm})
                 phase = "update"
-                if self.config.lr_final != 1.0:
+                if self.config.lr_final != 1.0 or callable(getattr(method, "lr_scales", None)):
                     self._set_lr(s)
                 self.optimizer.step()
                 self.optimizer.zero_grad(set_to_none=True)

@@ -195,6 +195,30 @@ def test_param_groups_scale_the_learning_rate(tmp_path):
         fit(tmp_path / "typo", iters=5, param_groups={"decodr.": 0.5})
 
 
+def test_a_method_s_stage_scales_multiply_its_groups_learning_rates(tmp_path):
+    """``method.lr_scales(step)``: the decoder frozen (0) to step 3, then at half its group's
+    rate; a scale for a group the optimiser lacks is refused in one message."""
+    class Staged(ToyMethod):
+        def lr_scales(self, step):
+            return {"decoder.": 0.0 if step <= 3 else 0.5}
+
+    method = Staged()
+    start = method.model.decoder.weight.detach().clone()
+    trainer, _ = fit(tmp_path / "three", method=method, iters=3, param_groups={"decoder.": 2.0})
+    assert torch.equal(method.model.decoder.weight, start)
+    trainer, _ = fit(tmp_path / "three", method=method, iters=6, param_groups={"decoder.": 2.0},
+                     resume=True)
+    assert not torch.equal(method.model.decoder.weight, start)
+    assert [g["lr"] for g in trainer.optimizer.param_groups] == pytest.approx([1e-2, 1e-2])
+
+    class Typo(ToyMethod):
+        def lr_scales(self, step):
+            return {"decodr.": 1.0}
+
+    with pytest.raises(ValueError, match="lr_scales"):
+        fit(tmp_path / "typo", method=Typo(), iters=2)
+
+
 def test_grad_clip_applies_before_the_update(tmp_path):
     """Adam's first step moves each weight by about lr whatever the gradient scale, unless
     the clipped gradient is far below Adam's eps (1e-8)."""

@@ -1,0 +1,170 @@
+"""HFA-GP on a tiny talking-head video and a tiny untrained prior: the video's splits and
+driver inputs, the two stages (the generator untouched in stage one, tuned in stage two), a
+fit that lowers its loss, the basis initialised from inversions, resume, and the command
+line from fit to eval and render."""
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+pytestmark = pytest.mark.usefixtures("variant")
+
+
+def _method(video, prior_dir, **kw):
+    import torch
+
+    from pica_mi.hfagp.config import MonocularConfig
+    from pica_mi.hfagp.datamanager import MonocularData
+    from pica_mi.hfagp.method import MonocularMethod
+    from pica_mi.prior.generator import load_generator
+
+    base = dict(k=4, batch_size=2, ray_grid=6, encoder_size=16, basis_init="random",
+                drivers=("rgb",))
+    base.update(kw)
+    cfg = MonocularConfig(**base)
+    torch.manual_seed(0)
+    return MonocularMethod(MonocularData(video, cfg.encoder_size, cfg.audio_window),
+                           load_generator(prior_dir), cfg)
+
+
+def test_the_video_its_splits_and_driver_inputs(tiny_video):
+    from pica_mi.hfagp.datamanager import MonocularData
+
+    d = MonocularData(tiny_video, encoder_size=16, audio_window=4)
+    assert d.camera_id == "000000" and len(d.offview_cameras) == 5
+    assert d.train_frames and d.heldout_frames
+    assert {f.segment for f in d.train_frames} == {"SEN_train"}
+    assert {f.segment for f in d.heldout_frames} == {"SEN_test_01"}
+    fr = d.train_frames[3]
+    x = d.rgb_input(fr)
+    assert x.shape == (3, 16, 16) and -1.0 <= float(x.min()) and float(x.max()) <= 1.0
+    assert "jawOpen" in d.coefficient_names
+    coeffs = np.stack([d.coefficients(f).numpy() for f in d.train_frames])
+    assert coeffs[:, d.coefficient_names.index("jawOpen")].max() > 0.1   # the mouth moves
+    mel = d.audio_input(fr)
+    assert mel.shape == (4, 32, 80)
+    first = d.audio_input(d.train_frames[0])
+    assert np.array_equal(first[0].numpy(), first[1].numpy())     # the clip's start repeated
+    items = d.offview_items()
+    assert items and all(cam in d.offview_cameras for _, cam in items)
+    box = d.head_box(fr)
+    assert box is not None and 0 <= box[0] < box[2] <= 32 and 0 <= box[1] < box[3] <= 32
+    pix = d.sample_pixels(np.random.default_rng(0), fr, 4)
+    ys, xs = np.divmod(pix.astype(int), 32)
+    assert ((xs >= box[0]) & (xs < box[2]) & (ys >= box[1]) & (ys < box[3])).all()
+
+
+def test_stage_one_leaves_the_generator_and_stage_two_tunes_it(tiny_video, tiny_prior_dir,
+                                                               tmp_path):
+    import torch
+
+    from pica_mi.train import Trainer, TrainerConfig
+    from pica_mi.train.checkpoint import load_checkpoint
+
+    method = _method(tiny_video, tiny_prior_dir, drivers=("rgb", "3dmm", "audio"),
+                     finetune_from=20)
+    start = {k: v.clone() for k, v in method.model.state_dict().items()}
+    run = tmp_path / "run"
+    Trainer(run, method, TrainerConfig(iters=40, lr=3e-3, log_every=5, checkpoint_every=20,
+                                       keep_checkpoints=2, image_every=0, progress=False,
+                                       param_groups={"generator.": 0.3})).fit()
+    at20 = load_checkpoint(run / "checkpoints" / "step_00000020.pt")["model"]
+    gen = [k for k in start if k.startswith("generator.")]
+    assert gen and all(torch.equal(at20[k], start[k]) for k in gen)
+    for part in ("basis.raw", "encoders.rgb.", "encoders.3dmm.", "encoders.audio."):
+        keys = [k for k in start if k.startswith(part)]
+        assert any(not torch.equal(at20[k], start[k]) for k in keys), part
+    end = method.model.state_dict()
+    assert any(not torch.equal(end[k], start[k]) for k in gen)
+    records = [json.loads(line) for line in (run / "metrics.jsonl").read_text().splitlines()]
+    assert [r["stage"] for r in records][:4] == [1.0] * 4 and records[-1]["stage"] == 2.0
+
+
+def test_a_tiny_fit_lowers_its_error(tiny_video, tiny_prior_dir, tmp_path):
+    """40 steps from the start of stage two lower the full-image error of fixed training
+    frames (13 % when written; a broken gradient leaves it or raises it)."""
+    from pica_mi.train import Trainer, TrainerConfig
+
+    method = _method(tiny_video, tiny_prior_dir, finetune_from=0)
+    frames = method.data.train_frames[::4][:3]
+
+    def error():
+        return float(np.mean([((p["rgb"] - p["gt"]) ** 2).mean()
+                              for p in map(method.predict, frames)]))
+
+    before = error()
+    Trainer(tmp_path / "run", method, TrainerConfig(
+        iters=40, lr=1e-3, log_every=4, checkpoint_every=40, image_every=0, progress=False,
+        param_groups={"generator.": 3.0})).fit()
+    assert error() < 0.95 * before
+
+
+def test_the_basis_from_inversions_starts_at_the_frames_mean_latent(tiny_video,
+                                                                    tiny_prior_dir):
+    import torch
+
+    from pica_mi.hfagp.run import farthest_frames, initial_basis
+
+    method = _method(tiny_video, tiny_prior_dir, basis_init="inversion", init_steps=6, k=3,
+                     init_frames=3)
+    frames = farthest_frames(method.data, 3)
+    assert len({(f.segment, f.frame) for f in frames}) == 3
+    done = initial_basis(method, method.cfg, progress=False)
+    assert done["basis_init"] == "inversion" and len(done["frames"]) == 3
+    mean = method.model.generator.mean_ws().reshape(-1)
+    assert not torch.allclose(method.model.basis.delta, mean)    # the inversions moved it
+    q = method.model.basis.q()
+    assert torch.allclose(q.T @ q, torch.eye(3), atol=1e-5)
+
+
+def test_a_resumed_fit_continues_where_it_stopped(tiny_video, tiny_prior_dir, tmp_path):
+    import torch
+
+    from pica_mi.train import Trainer, TrainerConfig
+
+    def fit(run, iters, resume=False):
+        method = _method(tiny_video, tiny_prior_dir, finetune_from=2)
+        Trainer(run, method, TrainerConfig(iters=iters, lr=1e-2, log_every=1,
+                                           checkpoint_every=3, image_every=0, progress=False,
+                                           param_groups={"generator.": 0.3})).fit(resume=resume)
+        return method
+
+    whole = fit(tmp_path / "whole", 6)
+    fit(tmp_path / "part", 3)
+    resumed = fit(tmp_path / "part", 6, resume=True)
+    a, b = whole.model.state_dict(), resumed.model.state_dict()
+    for k in a:
+        assert torch.allclose(a[k], b[k], rtol=1e-4, atol=1e-6), k
+
+
+def test_fit_eval_and_render_from_the_command_line(tiny_video, tiny_prior_dir, tmp_path,
+                                                   variant_name):
+    from pica_mi.cli.main import main
+
+    run = tmp_path / "run"
+    assert main(["--variant", variant_name, "fit", "monocular", "--video", str(tiny_video),
+                 "--prior", str(tiny_prior_dir), "--out", str(run), "--quiet", "--iters", "3",
+                 "--batch", "2", "--k", "3", "--init-frames", "3", "--init-steps", "2",
+                 "--finetune-from", "2",
+                 "--ray-grid", "4", "--encoder-size", "16", "--driver", "rgb", "3dmm",
+                 "--checkpoint-every", "3", "--image-every", "0"]) == 0
+    info = json.loads((run / "monocular.json").read_text())
+    assert info["config"]["drivers"] == ["rgb", "3dmm"] and info["basis_init"] == "inversion"
+    assert (run / "init.pt").is_file()
+    assert len(json.loads((run / "basis_init.json").read_text())["frames"]) == 3
+    out = tmp_path / "m.json"
+    assert main(["--variant", variant_name, "eval", str(run), "--split", "off-view", "--out",
+                 str(out), "--lpips", "none", "--max-images", "2", "--quiet"]) == 0
+    result = json.loads(out.read_text())["off-view"]
+    assert result["n_images"] == 2 and 0.0 <= result["alpha_iou"] <= 1.0
+    views = tmp_path / "views"
+    assert main(["--variant", variant_name, "render", str(run), "--out", str(views),
+                 "--formats", "png", "--quiet"]) == 0
+    assert len(list(views.glob("*.png"))) == 6         # the video's camera and 5 off-views
+    # a second fit into the same folder is refused and leaves it as it was
+    before = sorted(p.name for p in run.iterdir())
+    assert main(["fit", "monocular", "--video", str(tiny_video), "--prior",
+                 str(tiny_prior_dir), "--out", str(run)]) == 2
+    assert sorted(p.name for p in run.iterdir()) == before
