@@ -238,7 +238,8 @@ def synthesize_talking_head(cfg: SynthConfig, out: str | Path, progress: bool = 
                     seed=cfg.seed, first_id=0)[0]
     cameras = [main] + offview_cameras(main, cfg.width, cfg.height)
     index_of = {cam.id: k for k, cam in enumerate(cameras)}
-    colours = camera_colours(len(cameras), cfg.seed)
+    # the off-view cameras are the main camera turned: they share its colour response
+    colours = camera_colours(1, cfg.seed) * len(cameras)
     backgrounds = [background_image(cfg.width, cfg.height, cfg.seed * 100 + k)
                    for k in range(len(cameras))]
 

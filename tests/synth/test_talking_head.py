@@ -240,6 +240,8 @@ def test_offview_cameras_look_at_the_head(tiny_capture):
                                 cap.camera("offview_yaw+30").center[2]))
     assert 25 < yaw < 35  # towards the subject's left (+X)
     assert cap.camera("offview_pitch+15").center[1] > main.center[1] + 100
+    colours = json.loads((tiny_capture / "manifest.json").read_text())["cameras"]
+    assert len(colours) == 6 and all(c == colours["000000"] for c in colours.values())
 
 
 def test_preview_has_an_audio_track(tiny_capture):
