@@ -133,17 +133,12 @@ class MonocularMethod:
         out = {"loss": loss, "l2": loss.detach(), "stage": 2.0 if cfg.finetunes(step) else 1.0,
                "psnr_linear": float(-10 * np.log10(max(sq, 1e-12)))}
         if patch is not None:
-            from pica_mi.prior.method import srgb_torch
+            from pica_mi.prior.method import patch_lpips
 
             fr, _, _, seed = mine[0]
-            P = cfg.lpips_patch
             pred = self.render(ws[0], fr, pixels=patch, seed=seed + 1, slot=len(mine))["rgb"]
             gt = d.image(fr).reshape(-1, 3)[torch.from_numpy(patch)].to(self.device)
-
-            def nchw(x):
-                return srgb_torch(x).reshape(P, P, 3).permute(2, 0, 1)[None]
-
-            lp = self.lpips(nchw(gt), nchw(pred))[0]
+            lp = patch_lpips(self.lpips, pred, gt, cfg.lpips_patch)
             out["loss"] = out["loss"] + cfg.lambda_lpips * lp
             out["lpips_patch"] = lp.detach()
         return out

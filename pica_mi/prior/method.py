@@ -34,7 +34,7 @@ import pica_mi
 from pica_mi.prior.generator import TriplaneGenerator, TriplaneGeneratorConfig
 
 __all__ = ["PriorConfig", "PriorModel", "PriorMethod", "prior_splits", "patch_pixels",
-           "srgb_torch"]
+           "patch_lpips", "srgb_torch"]
 
 
 @dataclass(frozen=True)
@@ -111,6 +111,15 @@ def srgb_torch(linear: torch.Tensor) -> torch.Tensor:
     x = linear.clamp(0.0, 1.0)
     return torch.where(x <= 0.0031308, 12.92 * x,
                        1.055 * x.clamp_min(0.0031308) ** (1.0 / 2.4) - 0.055)
+
+
+def patch_lpips(lpips, pred: torch.Tensor, gt: torch.Tensor, size: int) -> torch.Tensor:
+    """LPIPS of two ``(size^2, 3)`` LINEAR patches (row by row, as :func:`patch_pixels` lists
+    them), through their sRGB encoding: a 0-dim tensor, differentiable in ``pred``."""
+    def nchw(x):
+        return srgb_torch(x).reshape(size, size, 3).permute(2, 0, 1)[None]
+
+    return lpips(nchw(gt), nchw(pred))[0]
 
 
 def prior_splits(names: list[str], capture, cfg: PriorConfig):
@@ -249,11 +258,7 @@ class PriorMethod:
             pred = self.render(p, e, frame, cam, patch, seed=seed + 1, slot=len(mine))["rgb"]
             gt = d.image(self.people[p], self.segments[e], frame, cam).reshape(-1, 3)[
                 torch.from_numpy(patch)].to(self.device)
-
-            def nchw(x):
-                return srgb_torch(x).reshape(P, P, 3).permute(2, 0, 1)[None]
-
-            lp = self.lpips(nchw(gt), nchw(pred))[0]
+            lp = patch_lpips(self.lpips, pred, gt, P)
             out["loss"] = out["loss"] + cfg.lambda_lpips * lp
             out["lpips_patch"] = lp.detach()
         return out

@@ -168,3 +168,18 @@ def test_fit_eval_and_render_from_the_command_line(tiny_video, tiny_prior_dir, t
     assert main(["fit", "monocular", "--video", str(tiny_video), "--prior",
                  str(tiny_prior_dir), "--out", str(run)]) == 2
     assert sorted(p.name for p in run.iterdir()) == before
+
+
+def test_the_lpips_patch_term_enters_the_loss(tiny_video, tiny_prior_dir):
+    from pica_mi.metrics.lpips import lpips_weights_present
+
+    if not lpips_weights_present("alex"):
+        pytest.skip("LPIPS weights not converted (pica-mi assets lpips)")
+    method = _method(tiny_video, tiny_prior_dir, finetune_from=0, lambda_lpips=1.0,
+                     lpips_patch=32, lpips_stride=1)
+    out = method.training_step(1, np.random.default_rng(0))
+    lp = float(out["lpips_patch"])
+    assert 0 < lp < 2 and float(out["loss"]) > float(out["l2"]) + 0.9 * lp
+    out["loss"].backward()
+    assert any(p.grad is not None and p.grad.abs().sum() > 0
+               for p in method.model.generator.parameters())
