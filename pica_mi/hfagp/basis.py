@@ -87,9 +87,15 @@ def basis_from_inversions(ws: torch.Tensor, k: int, seed: int = 0) -> tuple:
     return torch.cat([dev[:n_dev], fill]), delta
 
 
-def random_basis(mean_ws: torch.Tensor, k: int, seed: int = 0) -> tuple:
+def random_basis(mean_ws: torch.Tensor, k: int, seed: int = 0, offset_std: float = 0.0
+                 ) -> tuple:
     """``(raw (K, D), delta (D,))``: a Gaussian basis and the generator's mean latent
-    ``mean_ws`` (num_ws, latent_dim)."""
+    ``mean_ws`` (num_ws, latent_dim), plus Gaussian noise of ``offset_std`` (a fresh
+    generator's mean latent is 0 and so are its style maps: at ``w = 0`` neither gets a
+    gradient, so a fit from scratch needs an offset away from 0, as a prior fit's latents
+    start)."""
     dim = mean_ws.numel()
     g = torch.Generator().manual_seed(seed)
-    return torch.randn(k, dim, generator=g) / dim ** 0.5, mean_ws.reshape(-1).detach().float()
+    raw = torch.randn(k, dim, generator=g) / dim ** 0.5
+    delta = mean_ws.reshape(-1).detach().float() + offset_std * torch.randn(dim, generator=g)
+    return raw, delta

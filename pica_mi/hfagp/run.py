@@ -56,7 +56,9 @@ def initial_basis(method: MonocularMethod, cfg: MonocularConfig, progress: bool 
 
     gen, d = method.model.generator, method.data
     if cfg.basis_init == "random" or cfg.no_prior:
-        raw, delta = random_basis(gen.mean_ws(), cfg.k, seed=cfg.seed)
+        # from scratch, the offset starts as the prior fit's latents do (latent_init_std)
+        raw, delta = random_basis(gen.mean_ws(), cfg.k, seed=cfg.seed,
+                                  offset_std=0.1 if cfg.no_prior else 0.0)
         method.model.basis.set(raw, delta)
         return {"basis_init": "random"}
     frames = farthest_frames(d, cfg.init_frames)

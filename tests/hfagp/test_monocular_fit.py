@@ -183,3 +183,29 @@ def test_the_lpips_patch_term_enters_the_loss(tiny_video, tiny_prior_dir):
     out["loss"].backward()
     assert any(p.grad is not None and p.grad.abs().sum() > 0
                for p in method.model.generator.parameters())
+
+
+def test_the_no_prior_baseline_learns_through_its_latent(tiny_video, tiny_prior_dir):
+    """A fresh generator has zero style maps and a zero mean latent: the baseline's offset
+    starts away from 0, so its first step already reaches the style maps, and the second
+    the encoder."""
+    import torch
+
+    from pica_mi.hfagp.run import initial_basis
+
+    method = _method(tiny_video, tiny_prior_dir, no_prior=True, finetune_from=0)
+    fresh = type(method.model.generator).from_config(method.model.generator.config_dict())
+    method.model.generator.load_state_dict(fresh.state_dict())
+    initial_basis(method, method.cfg, progress=False)
+    assert float(method.model.basis.delta.abs().max()) > 0
+    opt = torch.optim.Adam(method.model.parameters(), lr=1e-2)
+    rng = np.random.default_rng(0)
+    for step in (1, 2):
+        out = method.training_step(step, rng)
+        opt.zero_grad()
+        out["loss"].backward()
+        styles = method.model.generator.synthesis.to_planes.affine.weight.grad
+        assert styles is not None and float(styles.abs().max()) > 0
+        opt.step()
+    last = method.model.encoders["rgb"].fc[-1].weight.grad
+    assert last is not None and float(last.abs().max()) > 0
