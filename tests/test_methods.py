@@ -151,7 +151,7 @@ def test_registry_refuses_clashes_and_names_unknown_methods(toy_registered):
         methods.register(dataclasses.replace(TOY, help="another"))
     with pytest.raises(ValueError, match="clashes"):
         methods.register(dataclasses.replace(TOY, name="toy2"))    # same run file
-    with pytest.raises(ValueError, match="registered: pica, pva, prior, toy"):
+    with pytest.raises(ValueError, match="registered: pica, pva, prior, monocular, toy"):
         methods.get("nope")
     assert methods.register(TOY) is TOY
 
