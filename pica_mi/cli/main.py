@@ -8,8 +8,8 @@ from __future__ import annotations
 import argparse
 import sys
 
-from pica_mi.cli import (assets_cmd, eval_cmd, fit_cmd, info_cmd, invert_cmd, render_cmd,
-                         report_cmd, synth_cmd, track_cmd)
+from pica_mi.cli import (assets_cmd, eval_cmd, fit_cmd, info_cmd, invert_cmd, reenact_cmd,
+                         render_cmd, report_cmd, synth_cmd, track_cmd)
 
 COMMANDS = {
     "synth": synth_cmd,
@@ -18,6 +18,7 @@ COMMANDS = {
     "fit": fit_cmd,
     "eval": eval_cmd,
     "render": render_cmd,
+    "reenact": reenact_cmd,
     "invert": invert_cmd,
     "report": report_cmd,
     "assets": assets_cmd,

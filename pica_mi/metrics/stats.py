@@ -19,7 +19,7 @@ from typing import Mapping, Sequence
 
 import numpy as np
 
-__all__ = ["match_by_name", "paired_bootstrap", "clustered_bootstrap", "clustered_mean",
+__all__ = ["lagged_correlation", "match_by_name", "paired_bootstrap", "clustered_bootstrap", "clustered_mean",
            "t_interval", "ratio_of_means"]
 
 #: the smallest denominator of a ratio of means (a B that is exactly 0 everywhere)
@@ -220,3 +220,31 @@ def t_interval(values, level: float = 0.95) -> list[float]:
         raise ValueError(f"level must be in (0, 1), got {level}")
     half = float(t.ppf(0.5 + level / 2.0, len(v) - 1)) * v.std(ddof=1) / np.sqrt(len(v))
     return [float(v.mean() - half), float(v.mean() + half)]
+
+
+def lagged_correlation(truth, measured, max_lag: int = 3) -> dict:
+    """Pearson r of ``truth[t]`` and ``measured[t + lag]`` for every lag in
+    ``[-max_lag, max_lag]`` (frames; a positive lag: ``measured`` follows ``truth``), over the
+    frames where both are finite (NaN marks a missing measurement). Returns ``r_by_lag``
+    (lag -> r, None where fewer than 3 pairs or either side is constant), ``best_lag`` (the lag
+    of the largest r), ``r_best``, ``r_at_0`` and ``n`` (the pairs at lag 0)."""
+    a = np.asarray(truth, np.float64).ravel()
+    b = np.asarray(measured, np.float64).ravel()
+    if len(a) != len(b):
+        raise ValueError(f"lagged_correlation: {len(a)} truth values against {len(b)} measured")
+    if max_lag < 0:
+        raise ValueError(f"max_lag must be >= 0, got {max_lag}")
+    by_lag: dict = {}
+    for lag in range(-max_lag, max_lag + 1):
+        x = a[max(0, -lag):len(a) - max(0, lag)]
+        y = b[max(0, lag):len(b) - max(0, -lag)]
+        ok = np.isfinite(x) & np.isfinite(y)
+        x, y = x[ok], y[ok]
+        by_lag[lag] = None if len(x) < 3 or x.std() == 0 or y.std() == 0 \
+            else float(np.corrcoef(x, y)[0, 1])
+    valid = {k: v for k, v in by_lag.items() if v is not None}
+    best = max(valid, key=lambda k: (valid[k], -abs(k))) if valid else None
+    n0 = int((np.isfinite(a) & np.isfinite(b)).sum())
+    return {"r_by_lag": {str(k): v for k, v in by_lag.items()}, "best_lag": best,
+            "r_best": valid.get(best) if best is not None else None,
+            "r_at_0": by_lag[0], "n": n0}

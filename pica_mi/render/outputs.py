@@ -44,6 +44,32 @@ def write_animation(path: Path, images, fps: float = 12.0) -> Path:
     return path
 
 
+def write_video(path, frames, fps: float, audio=None) -> Path:
+    """An MP4 (H.264, and AAC from the WAV file ``audio`` when given, cut to the shorter of
+    the two) of ``frames``, an iterable of (H, W, 3) uint8 sRGB images of one size, by the
+    ffmpeg that imageio-ffmpeg ships; written atomically."""
+    import imageio_ffmpeg
+
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    frames = iter(frames)
+    first = np.ascontiguousarray(next(frames))
+    h, w = first.shape[:2]
+    extra = {"audio_path": str(audio), "audio_codec": "aac",
+             "output_params": ["-shortest"]} if audio is not None else {}
+    with atomic_path(path) as tmp:
+        gen = imageio_ffmpeg.write_frames(
+            str(tmp), (w, h), fps=fps, codec="libx264", quality=7, macro_block_size=1,
+            pix_fmt_out="yuv420p" if w % 2 == 0 and h % 2 == 0 else "yuv444p",
+            ffmpeg_log_level="error", **extra)
+        gen.send(None)
+        gen.send(first)
+        for frame in frames:
+            gen.send(np.ascontiguousarray(frame))
+        gen.close()
+    return path
+
+
 def parse_formats(text: str) -> list[str]:
     """``png,gif`` -> ['png', 'gif']; ValueError on an unknown format."""
     formats = [f.strip() for f in text.split(",") if f.strip()]

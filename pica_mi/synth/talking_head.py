@@ -355,24 +355,13 @@ def synthesize_talking_head(cfg: SynthConfig, out: str | Path, progress: bool = 
 
 def _write_preview(out: Path, segment: str, frames: list[str], fps: float) -> str | None:
     """``preview/<segment>.mp4``: the main camera's frames with the clip's audio (H.264 +
-    AAC, by the ffmpeg that imageio-ffmpeg ships); its path relative to ``out``."""
-    import imageio_ffmpeg
+    AAC); its path relative to ``out``."""
     from PIL import Image
 
-    from pica_mi.io import atomic_path
+    from pica_mi.render.outputs import write_video
 
     rel = f"preview/{segment}.mp4"
-    first = Image.open(out / "images" / segment / MAIN_CAMERA / f"{frames[0]}.png")
-    size = first.size
-    with atomic_path(out / rel) as tmp:
-        gen = imageio_ffmpeg.write_frames(
-            str(tmp), size, fps=fps, codec="libx264", quality=7, macro_block_size=1,
-            pix_fmt_out="yuv420p" if size[0] % 2 == 0 and size[1] % 2 == 0 else "yuv444p",
-            audio_path=str(out / "audio" / f"{segment}.wav"), audio_codec="aac",
-            output_params=["-shortest"], ffmpeg_log_level="error")
-        gen.send(None)
-        for fr in frames:
-            img = Image.open(out / "images" / segment / MAIN_CAMERA / f"{fr}.png")
-            gen.send(np.ascontiguousarray(np.asarray(img.convert("RGB"))))
-        gen.close()
+    images = (np.asarray(Image.open(out / "images" / segment / MAIN_CAMERA / f"{fr}.png")
+                         .convert("RGB")) for fr in frames)
+    write_video(out / rel, images, fps, audio=out / "audio" / f"{segment}.wav")
     return rel
