@@ -28,6 +28,8 @@ class MonocularConfig:
             start, -1 never.
         generator_lr_scale: the generator's learning rate in stage two, as a multiple of
             ``lr``.
+        train_frames: train on this many of the video's training frames, the mildest
+            (:meth:`MonocularData.extremity`; 0: all).
         batch_size, ray_grid: frames per step, and a ray per cell of a ray_grid^2 grid over
             each frame's head box.
         lambda_lpips, lpips_patch, lpips_stride: LPIPS on one patch of a step's first frame
@@ -44,6 +46,7 @@ class MonocularConfig:
     no_prior: bool = False
     finetune_from: int = 2000
     generator_lr_scale: float = 0.3
+    train_frames: int = 0
     batch_size: int = 4
     ray_grid: int = 12
     lambda_lpips: float = 0.0
@@ -74,6 +77,9 @@ class MonocularConfig:
         if self.finetune_from < -1:
             raise ValueError("MonocularConfig.finetune_from must be >= -1 (-1: never), got "
                              f"{self.finetune_from}")
+        if self.train_frames < 0:
+            raise ValueError(f"MonocularConfig.train_frames must be >= 0 (0: all), got "
+                             f"{self.train_frames}")
         if self.init_steps < 0 or self.lr <= 0 or not 0 < self.lr_final <= 1 \
                 or self.generator_lr_scale < 0 or self.lambda_lpips < 0:
             raise ValueError("MonocularConfig: init_steps, generator_lr_scale and lambda_lpips "

@@ -84,6 +84,7 @@ class MonocularData:
                 self.heldout_frames += [Frame(seg, f) for f in frames[len(frames) - n_out:]]
         if not self.train_frames:
             raise CaptureError(self.root, "no training frames (every clip is held out)")
+        self.reference_frame = self.train_frames[0]
         self.fps = float(manifest.get("fps", 25.0))
         table = manifest.get("frames") if isinstance(manifest.get("frames"), dict) else {}
         self._coefficients = {}
@@ -197,6 +198,34 @@ class MonocularData:
             self.coefficients(fr)
         elif driver == "audio":
             self.clip_features(fr.segment)
+
+    # ------------------------------------------------------------------ how far a frame strays
+    def extremity(self, frames: list[Frame]) -> np.ndarray:
+        """(N,) how far each of ``frames`` strays from a neutral, frontal frame, as a share in
+        [0, 1] among them: the mean of two percentile ranks, the expression coefficients' L2
+        norm (left out when the video has none) and the head's rotation angle from the first
+        training frame's (:attr:`reference_frame`). 0 the mildest, 1 the most extreme."""
+        from scipy.stats import rankdata
+
+        ref = self.head_pose(self.reference_frame)[:, :3]
+        angles = []
+        for fr in frames:
+            R = self.head_pose(fr)[:, :3] @ ref.T
+            angles.append(np.arccos(np.clip((np.trace(R) - 1) / 2, -1, 1)))
+        ranks = [rankdata(angles) / len(frames)]
+        if self._coefficients:
+            norms = [np.linalg.norm(list((self._coefficients.get((f.segment, f.frame)) or {})
+                                         .values()) or [0.0]) for f in frames]
+            ranks.append(rankdata(norms) / len(frames))
+        return np.mean(ranks, axis=0)
+
+    def keep_mildest(self, n: int) -> None:
+        """Train on the ``n`` mildest training frames only (:meth:`extremity`), in video
+        order."""
+        if n >= len(self.train_frames):
+            return
+        order = np.argsort(self.extremity(self.train_frames), kind="stable")[:n]
+        self.train_frames = [self.train_frames[i] for i in sorted(order)]
 
     # ------------------------------------------------------------------ evaluation views
     def offview_items(self) -> list[tuple[Frame, str]]:

@@ -51,6 +51,8 @@ class MonocularMethod:
 
     def __init__(self, data: MonocularData, generator: nn.Module, cfg: MonocularConfig):
         self.cfg, self.data = cfg, data
+        if cfg.train_frames:
+            data.keep_mildest(cfg.train_frames)
         for driver in cfg.drivers:
             data.check_driver(driver)
         self.device = pica_mi.device()

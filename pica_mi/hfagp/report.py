@@ -57,7 +57,7 @@ def _block(data, fr, block: int) -> str:
 
 def monocular_report(runs: dict, out, every: int = 4, block: int = 40,
                      max_frames: int | None = None, lpips: str | None = "alex",
-                     progress: bool = True) -> dict:
+                     large_share: float = 0.25, progress: bool = True) -> dict:
     """Score ``runs`` ({label: opened MonocularMethod}, the first the reference) as the module
     docstring says; returns the report's data."""
     from tqdm.auto import tqdm
@@ -82,6 +82,11 @@ def monocular_report(runs: dict, out, every: int = 4, block: int = 40,
         frames = frames[:max_frames]
     if not frames:
         raise ValueError(f"{first.root}: no held-out frames to score")
+    if not 0 < large_share <= 1:
+        raise ValueError(f"large_share must be in (0, 1], got {large_share}")
+    extremity = dict(zip([(f.segment, f.frame) for f in frames], first.extremity(frames)))
+    large_cut = float(np.quantile(list(extremity.values()), 1 - large_share))
+    view_large = f"{VIEW_TRAIN}, most extreme {100 * large_share:.0f} %"
     views = [(fr, first.camera_id) for fr in frames]
     views += [(fr, cam) for fr in frames for cam in first.offview_cameras
               if first.capture.expects_view(fr.segment, fr.frame, cam)
@@ -113,16 +118,20 @@ def monocular_report(runs: dict, out, every: int = 4, block: int = 40,
                               lpips=metric_lpips)
             rec = {"run": label, "segment": fr.segment, "frame": fr.frame, "camera": cam,
                    "view": VIEW_TRAIN if cam == first.camera_id else cam,
-                   "block": _block(first, fr, block), **m}
+                   "block": _block(first, fr, block),
+                   "extremity": float(extremity[(fr.segment, fr.frame)]), **m}
             if mask is not None and alpha is not None:
                 rec["alpha_iou"] = alpha_iou(alpha, mask)
             records.append(rec)
         seconds[label] = time.time() - t
     metrics = ["psnr", "ssim", "mse", "alpha_iou"] + (["lpips"] if metric_lpips else [])
+    groups = {view: (lambda r, v=view: r["view"] == v)
+              for view in dict.fromkeys(r["view"] for r in records)}
+    groups[view_large] = lambda r: r["view"] == VIEW_TRAIN and r["extremity"] >= large_cut
     summary: dict = {}
     for label in [*labels, NEAREST]:
-        for view in dict.fromkeys(r["view"] for r in records):
-            rs = [r for r in records if r["run"] == label and r["view"] == view]
+        for view, member in groups.items():
+            rs = [r for r in records if r["run"] == label and member(r)]
             if not rs:
                 continue
             entry = {}
@@ -136,8 +145,8 @@ def monocular_report(runs: dict, out, every: int = 4, block: int = 40,
     paired: dict = {}
     ref = {(r["segment"], r["frame"], r["camera"]): r for r in records if r["run"] == labels[0]}
     for label in [*labels[1:], NEAREST]:
-        for view in dict.fromkeys(r["view"] for r in records):
-            rs = [r for r in records if r["run"] == label and r["view"] == view]
+        for view, member in groups.items():
+            rs = [r for r in records if r["run"] == label and member(r)]
             if len({r["block"] for r in rs}) < 2:
                 continue
             diff = [ref[(r["segment"], r["frame"], r["camera"])]["psnr"] - r["psnr"] for r in rs]
@@ -149,6 +158,7 @@ def monocular_report(runs: dict, out, every: int = 4, block: int = 40,
                      for label in labels},
             "video": str(first.root), "every": every, "block": block,
             "frames": len(frames), "views": sorted({r["view"] for r in records}),
+            "groups": list(groups), "large_share": large_share, "large_cut": large_cut,
             "metrics": metrics, "seconds": seconds, "total_seconds": time.time() - t0,
             "summary": summary, "paired": paired, "records": records}
     out.mkdir(parents=True, exist_ok=True)
@@ -167,10 +177,12 @@ def _fmt(entry, digits: int) -> str:
 
 
 def _markdown(data: dict, labels: list[str]) -> str:
-    views = [VIEW_TRAIN] + [v for v in data["views"] if v != VIEW_TRAIN]
+    views = [VIEW_TRAIN] + [v for v in data["groups"] if v != VIEW_TRAIN]
     lines = [f"# HFA-GP runs on {Path(data['video']).name}", "",
              f"{data['frames']} held-out frames (every {data['every']}th), 8-bit sRGB over the "
-             f"head mask; 95 % intervals over blocks of {data['block']} consecutive frames.", ""]
+             f"head mask; 95 % intervals over blocks of {data['block']} consecutive frames. "
+             f"The most extreme frames: the {100 * data['large_share']:.0f} % of them with the "
+             "largest expression and head turn (mean of the two ranks).", ""]
     for name, digits in (("psnr", 2), ("ssim", 3), ("lpips", 3), ("alpha_iou", 3)):
         if name not in data["metrics"]:
             continue

@@ -30,6 +30,9 @@ FIT_OPTIONS = (
                  "-1: never)"),
     ConfigOption("--generator-lr-scale", "generator_lr_scale",
                  "the generator's learning rate in stage two, times --lr (default 0.3)"),
+    ConfigOption("--train-frames", "train_frames",
+                 "train on the N mildest training frames only (smallest expression and "
+                 "head turn; default 0: all)"),
     ConfigOption("--ray-grid", "ray_grid",
                  "G: one random ray per cell of a G x G grid over each frame's head box "
                  "(default 12)"),
@@ -187,6 +190,9 @@ def add_report_arguments(parser) -> None:
     parser.add_argument("--max-frames", type=int, default=None)
     parser.add_argument("--capture", default=None, help="the video, if it moved")
     parser.add_argument("--lpips", default="alex", choices=("alex", "vgg", "none"))
+    parser.add_argument("--large-share", type=float, default=0.25,
+                        help="the share of scored frames, the most extreme in expression and "
+                             "head turn, summarised apart at the training view (default 0.25)")
     parser.add_argument("--threads", type=int, default=None,
                         help="CPU threads for PyTorch and Dr.Jit (default: all cores)")
     parser.add_argument("--quiet", action="store_true")
@@ -200,6 +206,8 @@ def report(args) -> int:
 
     for name in ("every", "block", "max_frames", "threads"):
         methods.check_positive(name.replace("_", "-"), getattr(args, name))
+    if not 0 < args.large_share <= 1:
+        raise ValueError(f"--large-share must be in (0, 1], got {args.large_share}")
     out = check_output_folder(args.out)
     paths = {}
     for item in args.runs:
@@ -214,7 +222,7 @@ def report(args) -> int:
     runs = {label: open_(path, video_dir=args.capture) for label, path in paths.items()}
     monocular_report(runs, out, every=args.every, block=args.block, max_frames=args.max_frames,
                      lpips=None if args.lpips == "none" else args.lpips,
-                     progress=not args.quiet)
+                     large_share=args.large_share, progress=not args.quiet)
     print((out / "report.md").read_text())
     return 0
 

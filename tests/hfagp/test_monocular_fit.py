@@ -209,3 +209,12 @@ def test_the_no_prior_baseline_learns_through_its_latent(tiny_video, tiny_prior_
         opt.step()
     last = method.model.encoders["rgb"].fc[-1].weight.grad
     assert last is not None and float(last.abs().max()) > 0
+
+
+def test_training_on_the_mildest_frames_only(tiny_video, tiny_prior_dir):
+    m = _method(tiny_video, tiny_prior_dir, train_frames=4)
+    assert len(m.data.train_frames) == 4
+    ext = m.data.extremity(m.data.train_frames)
+    assert ext.shape == (4,)
+    with pytest.raises(ValueError, match="train_frames"):
+        _method(tiny_video, tiny_prior_dir, train_frames=-1)

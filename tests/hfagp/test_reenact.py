@@ -211,3 +211,30 @@ def test_inputs_that_are_not_what_reenact_reads(tiny_run, tiny_video, tmp_path, 
     assert main(["reenact", str(tiny_run), "--driver-input", str(bad_json), "--out",
                  str(full)]) == 2
     assert "not empty" in capsys.readouterr().err and (full / "keep.txt").read_text() == "mine"
+
+
+def test_the_mildest_frames_are_kept_and_the_extreme_ones_reported_apart(tiny_run, tiny_video,
+                                                                        tmp_path):
+    from pica_mi.hfagp.datamanager import MonocularData
+    from pica_mi.hfagp.report import VIEW_TRAIN, monocular_report
+    from pica_mi.hfagp.run import open_run
+
+    d = MonocularData(tiny_video, encoder_size=16, audio_window=4)
+    ext = d.extremity(d.train_frames)
+    assert ext.shape == (len(d.train_frames),) and 0 < ext.min() <= ext.max() <= 1
+    jaw = np.array([d.coefficients(f)[d.coefficient_names.index("jawOpen")].item()
+                    for f in d.train_frames])
+    wide = ext > np.median(ext)
+    assert jaw[wide].mean() > jaw[~wide].mean()         # an open mouth strays further
+    before = list(d.train_frames)
+    d.keep_mildest(5)
+    assert d.train_frames == [before[k] for k in sorted(np.argsort(ext, kind="stable")[:5])]
+    runs = {"a": open_run(tiny_run), "b": open_run(tiny_run)}
+    data = monocular_report(runs, tmp_path / "rep", every=1, block=2, lpips=None,
+                            large_share=0.5, progress=False)
+    group = f"{VIEW_TRAIN}, most extreme 50 %"
+    n_train_view = data["summary"]["a"][VIEW_TRAIN]["psnr"]["n"]
+    assert group in data["groups"]
+    assert data["summary"]["a"][group]["psnr"]["n"] == pytest.approx(n_train_view / 2, abs=1)
+    assert data["paired"]["b"][group]["psnr_gain_of_a"]["mean"] == pytest.approx(0.0, abs=1e-9)
+    assert "most extreme 50 %" in (tmp_path / "rep" / "report.md").read_text()
