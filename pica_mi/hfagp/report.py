@@ -50,6 +50,11 @@ def _nearest_training_frame(data, fr):
     return data.train_frames[int(torch.argmin((data._train_inputs - x).pow(2).sum(1)))]
 
 
+def _driver(method) -> str | None:
+    """The driver a report scores ``method`` through (``LABEL=RUN@DRIVER``; default its first)."""
+    return getattr(method, "report_driver", None)
+
+
 def _block(data, fr, block: int) -> str:
     index = data.capture.segments[fr.segment].index(fr.frame)
     return f"{fr.segment}/{index // block}"
@@ -112,7 +117,7 @@ def monocular_report(runs: dict, out, every: int = 4, block: int = 40,
                 rgb, alpha = first.image(near).numpy(), first.mask(near)
             else:
                 with torch.no_grad():
-                    p = runs[label].predict(fr, cam)
+                    p = runs[label].predict(fr, cam, driver=_driver(runs[label]))
                 rgb, alpha = p["rgb"], p["alpha"]
             m = image_metrics(np.clip(rgb, 0, 1), gt, None if mask is None else mask > 0.5,
                               lpips=metric_lpips)
@@ -156,6 +161,8 @@ def monocular_report(runs: dict, out, every: int = 4, block: int = 40,
                 "share_won_by_" + labels[0]: won}
     data = {"runs": {label: str(runs[label].run_dir) if hasattr(runs[label], "run_dir") else None
                      for label in labels},
+            "drivers": {label: _driver(runs[label]) or runs[label].cfg.drivers[0]
+                        for label in labels},
             "video": str(first.root), "every": every, "block": block,
             "frames": len(frames), "views": sorted({r["view"] for r in records}),
             "groups": list(groups), "large_share": large_share, "large_cut": large_cut,
@@ -218,7 +225,8 @@ def _figure(runs, labels, data, frames, path) -> None:
                 continue
             row = [data.image(fr, cam).numpy()]
             with torch.no_grad():
-                row += [np.clip(runs[label].predict(fr, cam)["rgb"], 0, 1) for label in labels]
+                row += [np.clip(runs[label].predict(fr, cam, driver=_driver(runs[label]))["rgb"],
+                                0, 1) for label in labels]
             rows.append(row)
             row_labels.append(f"{fr.segment} {fr.frame}\n{'train view' if cam == data.camera_id else cam}")
     if rows:

@@ -181,7 +181,9 @@ def tiny_video(folder, size: int = 32, test_clips: int = 1) -> Path:
 
 def add_report_arguments(parser) -> None:
     parser.add_argument("runs", nargs="+", metavar="LABEL=RUN",
-                        help="monocular runs of one video; the first is set against the others")
+                        help="monocular runs of one video; the first is set against the others; "
+                             "RUN@DRIVER scores a run through another of its drivers (default "
+                             "its first)")
     parser.add_argument("--out", required=True, help="output folder")
     parser.add_argument("--every", type=int, default=4,
                         help="every Nth held-out frame (default 4: the frames with off-views)")
@@ -209,17 +211,29 @@ def report(args) -> int:
     if not 0 < args.large_share <= 1:
         raise ValueError(f"--large-share must be in (0, 1], got {args.large_share}")
     out = check_output_folder(args.out)
-    paths = {}
+    from pica_mi.hfagp.encoders import DRIVERS
+
+    paths, drivers = {}, {}
     for item in args.runs:
         label, _, path = item.partition("=") if "=" in item else (Path(item).name, "", item)
+        path, at, driver = path.rpartition("@") if "@" in path else (path, "", None)
+        if at and driver not in DRIVERS:
+            raise ValueError(f"{item}: @{driver} is not a driver ({', '.join(DRIVERS)})")
         if not (Path(path) / RUN_FILE).is_file():
             raise FileNotFoundError(f"{path}: not a monocular run (no {RUN_FILE})")
         if label in paths:
             raise ValueError(f"run label {label!r} is given twice")
-        paths[label] = path
+        paths[label], drivers[label] = path, driver
     pica_mi.set_variant(args.variant)
     pica_mi.set_threads(args.threads)
-    runs = {label: open_(path, video_dir=args.capture) for label, path in paths.items()}
+    runs = {}
+    for label, path in paths.items():
+        runs[label] = open_(path, video_dir=args.capture)
+        if drivers[label] is not None:
+            if drivers[label] not in runs[label].cfg.drivers:
+                raise ValueError(f"{label}: the run {path} trained only "
+                                 f"{', '.join(runs[label].cfg.drivers)}, not {drivers[label]}")
+            runs[label].report_driver = drivers[label]
     monocular_report(runs, out, every=args.every, block=args.block, max_frames=args.max_frames,
                      lpips=None if args.lpips == "none" else args.lpips,
                      large_share=args.large_share, progress=not args.quiet)

@@ -238,3 +238,20 @@ def test_the_mildest_frames_are_kept_and_the_extreme_ones_reported_apart(tiny_ru
     assert data["summary"]["a"][group]["psnr"]["n"] == pytest.approx(n_train_view / 2, abs=1)
     assert data["paired"]["b"][group]["psnr_gain_of_a"]["mean"] == pytest.approx(0.0, abs=1e-9)
     assert "most extreme 50 %" in (tmp_path / "rep" / "report.md").read_text()
+
+
+def test_the_report_scores_a_run_through_the_driver_it_is_told(tiny_run, tmp_path, capsys,
+                                                               variant_name):
+    from pica_mi.cli.main import main
+
+    out = tmp_path / "rep"
+    assert main(["--variant", variant_name, "report", "monocular", f"rgb={tiny_run}",
+                 f"audio={tiny_run}@audio", "--out", str(out), "--every", "1", "--lpips",
+                 "none", "--max-frames", "3", "--quiet"]) == 0
+    data = json.loads((out / "report.json").read_text())
+    assert data["drivers"] == {"rgb": "rgb", "audio": "audio"}
+    psnr = {r["run"]: r["psnr"] for r in data["records"] if r["view"] == "train-view"
+            and r["frame"] == data["records"][0]["frame"]}
+    assert psnr["rgb"] != psnr["audio"]                   # another encoder, another latent
+    assert main(["report", "monocular", f"x={tiny_run}@nose", "--out", str(tmp_path / "r2")]) == 2
+    assert "@nose is not a driver" in capsys.readouterr().err
