@@ -17,8 +17,13 @@ Every reenactment is scored against the clip (PSNR over the head mask at the tra
 Figures: per clip and pooled over the clips' frames (jawOpen r at lag 0 and the best lag in
 [-3, 3]; mean PSNR with an interval over 40-frame blocks).
 
+Figures (``--figure F``): the mouth of the truth and of every driven avatar at each clip's
+most closed and most open frame (by the true jawOpen), and beside it the jawOpen curves of
+one clip (``F`` with ``_curves`` before its suffix). ``--figure-only`` draws them from an
+earlier run's ``--out`` and ``--json`` without reenacting again.
+
 Usage: python benchmarks/lip_sync.py --video DIR --rgb RUN --3dmm RUN --audio RUN --out DIR
-       [--json F] [--threads N]
+       [--json F] [--figure F [--figure-only]] [--threads N]
 """
 from __future__ import annotations
 
@@ -51,6 +56,75 @@ def _pooled(per_clip: list[dict]) -> dict:
     return out
 
 
+FIGURE_CASES = ["rgb", "3dmm, true", "3dmm, tracked", "audio", "audio, shuffled"]
+
+
+def _mp4_frames(path: Path, wanted: set) -> dict:
+    from pica_mi.capture.images import srgb_to_linear
+    from pica_mi.track.video import frames, probe
+
+    got = {}
+    for k, rgb in enumerate(frames(probe(path))):
+        if k in wanted:
+            got[k] = srgb_to_linear(rgb.astype(np.float32) / 255.0)
+        if len(got) == len(wanted):
+            break
+    return got
+
+
+def figures(video: Path, out: Path, record: dict, path: Path) -> None:
+    """The mouth figure and the curves figure (module docstring)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from pica_mi.capture import Capture
+    from pica_mi.metrics.figures import image_table
+
+    cap = Capture.open(video)
+    main_camera = sorted(set(cap.camera_ids) - set(cap.manifest.get("camera_frames") or {}))[0]
+    rows, labels = [], []
+    for clip_rec in record["per_clip"]["truth video"]:
+        clip = clip_rec["clip"]
+        jaw = np.asarray(clip_rec["jaw_true"], float)
+        frames = cap.segments[clip]
+        for k in (int(np.argmin(jaw)), int(np.argmax(jaw))):
+            mask = cap.mask(clip, frames[k], main_camera)
+            ys, xs = np.nonzero(mask > 0.5)
+            y0 = int(ys.min() + 0.55 * (ys.max() - ys.min()))
+            y1 = int(ys.min() + 0.92 * (ys.max() - ys.min()))
+            xc, half = int(xs.mean()), int(0.3 * (xs.max() - xs.min()))
+            crop = (slice(y0, y1), slice(max(0, xc - half), xc + half))
+            row = [cap.image(clip, frames[k], main_camera)[crop]]
+            for case in FIGURE_CASES:
+                mp4 = out / clip / case.replace(", ", "_") / "reenact.mp4"
+                row.append(_mp4_frames(mp4, {k})[k][crop])
+            rows.append(row)
+            labels.append(f"{clip}\nframe {k}, jawOpen {jaw[k]:.2f}")
+    image_table(rows, path, ["truth", *FIGURE_CASES], labels=labels,
+                title="the mouth at each clip's most closed and most open frame")
+    clip_rec = max(record["per_clip"]["audio"], key=lambda c: np.nanstd(
+        np.asarray(c["jaw_true"], float)))
+    clip = clip_rec["clip"]
+    fig, ax = plt.subplots(figsize=(9, 3.2))
+    t = np.arange(len(clip_rec["jaw_true"])) / 25.0
+    ax.plot(t, clip_rec["jaw_true"], "k-", lw=2, label="truth")
+    for case, style in (("truth video", "k:"), ("rgb", "C0-"), ("3dmm, true", "C1-"),
+                        ("audio", "C2-"), ("audio, shuffled", "C3--")):
+        rec = next(c for c in record["per_clip"][case] if c["clip"] == clip)
+        y = np.array([np.nan if v is None else v for v in rec["jaw_tracked"]], float)
+        r = (rec.get("jaw_open") or {}).get("r_at_0")
+        ax.plot(t, y, style, lw=1.2, label=f"{case}, tracked" + (f" (r {r:.2f})" if r is not
+                                                                 None else ""))
+    ax.set_xlabel(f"{clip}, seconds")
+    ax.set_ylabel("jawOpen")
+    ax.legend(fontsize=7, ncol=3, loc="upper right")
+    fig.tight_layout()
+    fig.savefig(path.with_name(path.stem + "_curves" + path.suffix), dpi=110)
+    plt.close(fig)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--video", required=True)
@@ -62,7 +136,15 @@ def main() -> None:
     ap.add_argument("--shuffle-seed", type=int, default=0)
     ap.add_argument("--json", default=None)
     ap.add_argument("--threads", type=int, default=None)
+    ap.add_argument("--figure", default=None)
+    ap.add_argument("--figure-only", action="store_true")
     args = ap.parse_args()
+    if args.figure_only:
+        if not (args.figure and args.json):
+            raise SystemExit("--figure-only needs --figure and the --json of an earlier run")
+        figures(Path(args.video), Path(args.out), json.loads(Path(args.json).read_text()),
+                Path(args.figure))
+        return
 
     import pica_mi
 
@@ -147,6 +229,8 @@ def main() -> None:
                  video=str(video), clips=clips,
                  runs={"rgb": args.rgb, "3dmm": args.coeffs, "audio": args.audio},
                  summary=summary, per_clip=per_case, seconds=round(time.time() - t0, 1))
+    if args.figure and args.json:
+        figures(video, out, json.loads(Path(args.json).read_text()), Path(args.figure))
     for case in cases:
         s = summary[case]
         jo = s.get("jaw_open") or {}

@@ -30,6 +30,9 @@ class MonocularConfig:
             ``lr``.
         train_frames: train on this many of the video's training frames, the mildest
             (:meth:`MonocularData.extremity`; 0: all).
+        loss_space: where the squared error is taken: ``linear`` RGB, or ``srgb`` (the
+            encoding the images are scored in; it weighs errors in dark parts, the mouth's
+            inside, the eyes, the hair, about as the 8-bit metrics do).
         batch_size, ray_grid: frames per step, and a ray per cell of a ray_grid^2 grid over
             each frame's head box.
         lambda_lpips, lpips_patch, lpips_stride: LPIPS on one patch of a step's first frame
@@ -47,6 +50,7 @@ class MonocularConfig:
     finetune_from: int = 2000
     generator_lr_scale: float = 0.3
     train_frames: int = 0
+    loss_space: str = "linear"
     batch_size: int = 4
     ray_grid: int = 12
     lambda_lpips: float = 0.0
@@ -77,6 +81,9 @@ class MonocularConfig:
         if self.finetune_from < -1:
             raise ValueError("MonocularConfig.finetune_from must be >= -1 (-1: never), got "
                              f"{self.finetune_from}")
+        if self.loss_space not in ("linear", "srgb"):
+            raise ValueError(f"MonocularConfig.loss_space must be 'linear' or 'srgb', got "
+                             f"{self.loss_space!r}")
         if self.train_frames < 0:
             raise ValueError(f"MonocularConfig.train_frames must be >= 0 (0: all), got "
                              f"{self.train_frames}")

@@ -6,7 +6,7 @@ the driver's encoder to K coefficients ``alpha``, the personalized basis makes t
 latent ``w = Q alpha + delta`` (:mod:`pica_mi.hfagp.basis`), and the prior's generator
 renders ``w`` at the video's camera and the frame's head pose, over the camera's background
 plate. Loss: the squared error of ``ray_grid^2`` rays per frame over its head box (linear
-RGB), plus optional LPIPS on a patch.
+RGB, or sRGB with ``loss_space="srgb"``), plus optional LPIPS on a patch.
 
 **Two stages** (the paper's): up to step ``finetune_from`` the generator is frozen and only
 the encoders and the basis learn; after it the generator trains too, its optimiser group
@@ -98,6 +98,14 @@ class MonocularMethod:
         out["rgb"] = out["rgb"] + (1.0 - out["alpha"])[..., None] * bg
         return out
 
+    def _encode(self, rgb: torch.Tensor) -> torch.Tensor:
+        """Colours in the loss's space (``cfg.loss_space``)."""
+        if self.cfg.loss_space == "srgb":
+            from pica_mi.prior.method import srgb_torch
+
+            return srgb_torch(rgb)
+        return rgb
+
     def training_step(self, step: int, rng: np.random.Generator) -> dict:
         from pica_mi.train import distributed as dist
 
@@ -129,11 +137,11 @@ class MonocularMethod:
         for slot, ((fr, _, pixels, seed), w) in enumerate(zip(mine, ws)):
             out = self.render(w, fr, pixels=pixels, seed=seed, slot=slot)
             gt = d.image(fr).reshape(-1, 3)[torch.from_numpy(pixels.astype(np.int64))]
-            err = (out["rgb"] - gt.to(self.device)).pow(2).mean()
+            err = (self._encode(out["rgb"]) - self._encode(gt.to(self.device))).pow(2).mean()
             loss = loss + err / len(mine)
             sq += float(err.detach()) / len(mine)
         out = {"loss": loss, "l2": loss.detach(), "stage": 2.0 if cfg.finetunes(step) else 1.0,
-               "psnr_linear": float(-10 * np.log10(max(sq, 1e-12)))}
+               f"psnr_{cfg.loss_space}": float(-10 * np.log10(max(sq, 1e-12)))}
         if patch is not None:
             from pica_mi.prior.method import patch_lpips
 

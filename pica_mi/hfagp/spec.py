@@ -33,6 +33,9 @@ FIT_OPTIONS = (
     ConfigOption("--train-frames", "train_frames",
                  "train on the N mildest training frames only (smallest expression and "
                  "head turn; default 0: all)"),
+    ConfigOption("--loss-space", "loss_space", "the squared error on linear RGB (default) or "
+                 "on sRGB, the encoding the images are scored in", choices=("linear", "srgb"),
+                 type=str),
     ConfigOption("--ray-grid", "ray_grid",
                  "G: one random ray per cell of a G x G grid over each frame's head box "
                  "(default 12)"),
@@ -129,8 +132,8 @@ def check_eval(args, run_dir) -> None:
 
 def summary(cfg: MonocularConfig, final: dict) -> str:
     return (f"HFA-GP ({'+'.join(cfg.drivers)}, K={cfg.k}), step {final.get('step')}, loss "
-            f"{final.get('loss', float('nan')):.5f}, train PSNR (linear, sampled rays) "
-            f"{final.get('psnr_linear', float('nan')):.2f} dB")
+            f"{final.get('loss', float('nan')):.5f}, train PSNR ({cfg.loss_space}, sampled "
+            f"rays) {final.get('psnr_' + cfg.loss_space, float('nan')):.2f} dB")
 
 
 def render(args, run_dir) -> int:

@@ -218,3 +218,21 @@ def test_training_on_the_mildest_frames_only(tiny_video, tiny_prior_dir):
     assert ext.shape == (4,)
     with pytest.raises(ValueError, match="train_frames"):
         _method(tiny_video, tiny_prior_dir, train_frames=-1)
+
+
+def test_the_srgb_loss_is_the_squared_error_of_the_encoded_colours(tiny_video, tiny_prior_dir):
+    import torch
+
+    from pica_mi.prior.method import srgb_torch
+
+    lin = _method(tiny_video, tiny_prior_dir)
+    srgb = _method(tiny_video, tiny_prior_dir, loss_space="srgb")
+    out_l = lin.training_step(1, np.random.default_rng(0))
+    out_s = srgb.training_step(1, np.random.default_rng(0))
+    assert "psnr_linear" in out_l and "psnr_srgb" in out_s
+    x = torch.tensor([0.0, 0.001, 0.2, 1.0])
+    assert torch.allclose(srgb._encode(x), srgb_torch(x)) and torch.equal(lin._encode(x), x)
+    # the same rays and latents (seeded alike): only the space differs, and dark errors weigh more
+    assert float(out_s["loss"]) > float(out_l["loss"])
+    with pytest.raises(ValueError, match="loss_space"):
+        _method(tiny_video, tiny_prior_dir, loss_space="log")
