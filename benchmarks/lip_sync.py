@@ -72,6 +72,24 @@ def _mp4_frames(path: Path, wanted: set) -> dict:
     return got
 
 
+def paired_drop(out: Path, clips: list, case: str, against: str) -> dict:
+    """PSNR of ``case`` minus ``against``, frame by frame (the two reenactments' records in
+    ``out``), with an interval over 40-frame blocks of each clip."""
+    from pica_mi.metrics.stats import clustered_mean
+
+    diff, blocks = [], []
+    for clip in clips:
+        recs = [json.loads((out / clip / c.replace(", ", "_") / "reenact.json").read_text())
+                ["scores"]["records"] for c in (case, against)]
+        for a, b in zip(*recs):
+            diff.append(a["psnr"] - b["psnr"])
+            blocks.append(f"{clip}/{a['block']}")
+    result = clustered_mean(diff, blocks)
+    result.pop("cluster_means", None)
+    result["share_worse"] = float(np.mean(np.asarray(diff) < 0))
+    return result
+
+
 def figures(video: Path, out: Path, record: dict, path: Path) -> None:
     """The mouth figure and the curves figure (module docstring)."""
     import matplotlib
@@ -142,8 +160,12 @@ def main() -> None:
     if args.figure_only:
         if not (args.figure and args.json):
             raise SystemExit("--figure-only needs --figure and the --json of an earlier run")
-        figures(Path(args.video), Path(args.out), json.loads(Path(args.json).read_text()),
-                Path(args.figure))
+        record = json.loads(Path(args.json).read_text())
+        figures(Path(args.video), Path(args.out), record, Path(args.figure))
+        if "tracked_against_true_coefficients" not in record:       # records before it
+            record["tracked_against_true_coefficients"] = paired_drop(
+                Path(args.out), record["clips"], "3dmm, tracked", "3dmm, true")
+            Path(args.json).write_text(json.dumps(record, indent=1))
         return
 
     import pica_mi
@@ -228,7 +250,9 @@ def main() -> None:
                         "PSNR >= 24 dB; 3DMM with true coefficients >= 25 dB",
                  video=str(video), clips=clips,
                  runs={"rgb": args.rgb, "3dmm": args.coeffs, "audio": args.audio},
-                 summary=summary, per_clip=per_case, seconds=round(time.time() - t0, 1))
+                 summary=summary, per_clip=per_case, seconds=round(time.time() - t0, 1),
+                 tracked_against_true_coefficients=paired_drop(out, clips, "3dmm, tracked",
+                                                               "3dmm, true"))
     if args.figure and args.json:
         figures(video, out, json.loads(Path(args.json).read_text()), Path(args.figure))
     for case in cases:
