@@ -128,9 +128,12 @@ def open_run(run_dir, video_dir=None, load_weights: bool = True) -> MonocularMet
         raise ValueError(f"{run_dir / RUN_FILE}: no usable generator record ({exc})") from None
     method = MonocularMethod(data, generator, cfg)
     init = run_dir / INIT_FILE
-    if not init.is_file():
+    if init.is_file():
+        method.model.load_state_dict(torch.load(init, map_location="cpu", weights_only=True))
+    elif not (load_weights and any((run_dir / "checkpoints").glob("step_*.pt"))):
+        # a committed run may keep only its final (weights-only) checkpoint, which holds the
+        # whole model; without one, the starting state is needed
         raise FileNotFoundError(f"{run_dir}: no {INIT_FILE} (the run's starting state)")
-    method.model.load_state_dict(torch.load(init, map_location="cpu", weights_only=True))
     method.checkpoint_step = 0
     method.run_dir = run_dir
     if load_weights:

@@ -13,6 +13,12 @@ no pickled code ever runs::
      "extra": {...},                                # caller data (the trainer's counters)
      "saved": {"time": float, "torch": str, "numpy": str}}
 
+A **weights-only** checkpoint (:func:`weights_only_checkpoint`, ``python -m
+pica_mi.train.export SRC DST``) keeps ``step``, ``model`` (floating tensors
+as float16 by default), ``rng`` and ``extra`` and empties ``optimizer``, with
+``"weights_only": True``: a run folder's small final state, enough to evaluate, render and
+report it; the trainer refuses to resume from it.
+
 Writes are atomic (temporary file, fsync, ``os.replace``): a crash leaves the previous file
 intact and at worst a hidden ``.step_*.tmp.pt`` file, which :meth:`CheckpointDir.latest_good`
 removes. Files are not checksummed; truncated or malformed files are detected on load.
@@ -287,3 +293,20 @@ class CheckpointDir:
                     p.unlink()
                 except OSError:      # gone already, or a read-only run folder
                     pass
+
+
+def weights_only_checkpoint(src: str | os.PathLike, dst: str | os.PathLike,
+                            dtype: torch.dtype | None = torch.float16) -> Path:
+    """Write ``dst``: the checkpoint ``src`` without its optimiser state, floating tensors of
+    the model cast to ``dtype`` (None: as they are). Loading it into a model casts them back
+    to the model's dtype. Returns ``dst``."""
+    state = load_checkpoint(src)
+    model = {k: v.to(dtype) if dtype is not None and v.is_floating_point() else v
+             for k, v in state["model"].items()}
+    out = dict(state, model=model, optimizer={}, weights_only=True)
+    dst = Path(dst)
+    dst.parent.mkdir(parents=True, exist_ok=True)
+    with atomic_path(dst) as tmp:
+        torch.save(out, tmp)
+    return dst
+

@@ -197,6 +197,9 @@ class Trainer:
 
     def _restore(self, path: Path, state: dict) -> dict:
         """Load ``state`` into model, optimiser and generators; returns the trainer extra."""
+        if state.get("weights_only"):
+            raise CheckpointError(path, "a weights-only checkpoint (no optimiser state): it "
+                                        "evaluates and renders, but a fit cannot resume from it")
         model = self.method.model
         try:
             model.load_state_dict(state["model"])

@@ -255,3 +255,21 @@ def test_the_report_scores_a_run_through_the_driver_it_is_told(tiny_run, tmp_pat
     assert psnr["rgb"] != psnr["audio"]                   # another encoder, another latent
     assert main(["report", "monocular", f"x={tiny_run}@nose", "--out", str(tmp_path / "r2")]) == 2
     assert "@nose is not a driver" in capsys.readouterr().err
+
+
+def test_a_committed_run_with_only_its_weights_only_checkpoint_opens(tiny_run, tmp_path):
+    import shutil
+
+    from pica_mi.hfagp.run import open_run
+    from pica_mi.train.checkpoint import weights_only_checkpoint
+
+    small = tmp_path / "committed"
+    shutil.copytree(tiny_run, small, ignore=shutil.ignore_patterns("checkpoints", "init.pt"))
+    newest = sorted((tiny_run / "checkpoints").glob("step_*.pt"))[-1]
+    weights_only_checkpoint(newest, small / "checkpoints" / newest.name)
+    a, b = open_run(tiny_run), open_run(small)
+    fr = a.data.heldout_frames[0]
+    assert b.checkpoint_step == a.checkpoint_step
+    assert np.allclose(a.predict(fr)["rgb"], b.predict(fr)["rgb"], atol=5e-3)
+    with pytest.raises(FileNotFoundError, match="init.pt"):
+        open_run(small, load_weights=False)

@@ -107,3 +107,35 @@ def test_wrong_step_in_file_is_treated_as_corrupt(tmp_path):
     save_checkpoint(ckpts.path_for(2), model, opt, 5, rng)
     assert ckpts.latest_good()[1]["step"] == 1
     assert (tmp_path / "step_00000002.pt.corrupt").exists()
+
+
+def test_a_weights_only_checkpoint_loads_its_weights_and_refuses_to_resume(tmp_path):
+    from pica_mi.train import Trainer, TrainerConfig
+    from pica_mi.train.checkpoint import weights_only_checkpoint
+    from pica_mi.train.export import main as export
+
+    from .toy_method import ToyMethod
+
+    run = tmp_path / "run"
+    method = ToyMethod()
+    Trainer(run, method, TrainerConfig(iters=4, checkpoint_every=4, progress=False)).fit()
+    full = run / "checkpoints" / "step_00000004.pt"
+    slim = weights_only_checkpoint(full, tmp_path / "slim" / "step_00000004.pt")
+    state, raw = load_checkpoint(slim), load_checkpoint(full)
+    assert state["weights_only"] and state["optimizer"] == {} and state["step"] == 4
+    fresh = ToyModel()
+    fresh.load_state_dict(state["model"])
+    for k, v in raw["model"].items():
+        assert fresh.state_dict()[k].dtype == v.dtype
+        assert torch.allclose(fresh.state_dict()[k], v, rtol=1e-3, atol=1e-4)
+    assert export([str(full), str(tmp_path / "f32.pt"), "--float32"]) == 0
+    f32 = load_checkpoint(tmp_path / "f32.pt")["model"]
+    assert all(torch.equal(f32[k], v) for k, v in raw["model"].items())
+    # a run folder holding only the weights-only file evaluates, but does not resume
+    full.unlink()
+    for p in (run / "checkpoints").glob("*.pt"):
+        p.unlink()
+    slim.replace(full)
+    with pytest.raises(CheckpointError, match="weights-only"):
+        Trainer(run, ToyMethod(), TrainerConfig(iters=8, checkpoint_every=4,
+                                                progress=False)).fit(resume=True)
