@@ -1,6 +1,7 @@
 """A fitted run's training figures from its ``metrics.jsonl`` (what the trainer logged): the
 steps, the median seconds per step (from the clock between logged steps, stretches that a
-``--resume`` separates left out), the start-up cost of the first logged stretch over that
+``--resume`` separates left out) overall and per training stage where the run logs one
+(HFA-GP's ``stage``), the start-up cost of the first logged stretch over that
 median (the kernels' compilation, mostly), and the first and last logged values of every
 scalar.
 
@@ -31,7 +32,16 @@ def main() -> None:
     per_step = np.diff(times) / np.maximum(np.diff(steps), 1)
     typical = float(np.median(per_step))
     pauses = int((per_step > 20 * typical).sum())          # resumes: a gap between fits
-    per_step = per_step[per_step <= 20 * typical]
+    kept = per_step <= 20 * typical
+    per_stage = None
+    if all("stage" in r for r in records):
+        # an interval belongs to the stage its closing record logged (the stage switches at a
+        # logged step when the switch step is a multiple of --log-every)
+        stages = np.array([r["stage"] for r in records[1:]])
+        per_stage = {str(int(k)): {"ms_per_step": 1000 * float(np.median(per_step[kept & (stages == k)])),
+                                   "steps": int(np.diff(steps)[kept & (stages == k)].sum())}
+                     for k in sorted(set(stages.tolist())) if (kept & (stages == k)).any()}
+    per_step = per_step[kept]
     first = records[0]
     sps0 = first.get("samples_per_s")
     sps = float(np.median([r["samples_per_s"] for r in records[1:]]))
@@ -55,7 +65,7 @@ def main() -> None:
     write_result(args.json, "run_summary", f"training of {run.name}",
                  1000 * float(np.median(per_step)), unit="ms per step",
                  steps=int(steps[-1]), startup_s=startup, resumes=pauses, fit_minutes=fit_minutes,
-                 scalars=summary)
+                 per_stage=per_stage, scalars=summary)
 
 
 if __name__ == "__main__":
