@@ -236,3 +236,45 @@ def test_the_srgb_loss_is_the_squared_error_of_the_encoded_colours(tiny_video, t
     assert float(out_s["loss"]) > float(out_l["loss"])
     with pytest.raises(ValueError, match="loss_space"):
         _method(tiny_video, tiny_prior_dir, loss_space="log")
+
+
+@pytest.mark.skipif(not __import__("torch").distributed.is_available(),
+                    reason="no torch.distributed")
+def test_two_processes_match_one_process_with_the_same_global_batch(tiny_video, tiny_prior_dir,
+                                                                     tmp_path, variant_name):
+    import os
+    import shutil
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    import torch
+
+    from pica_mi.train import CheckpointDir, read_metrics
+
+    torchrun = Path(sys.executable).with_name("torchrun")
+    torchrun = str(torchrun) if torchrun.exists() else shutil.which("torchrun")
+    assert torchrun, "torchrun not found next to the interpreter or on PATH"
+    env = dict(os.environ, PICA_MI_VARIANT=variant_name, OMP_NUM_THREADS="1")
+    fit = ["fit", "monocular", "--video", str(tiny_video), "--prior", str(tiny_prior_dir),
+           "--quiet", "--iters", "4", "--batch", "2", "--k", "3", "--basis-init", "random",
+           "--finetune-from", "2", "--ray-grid", "4", "--encoder-size", "16",
+           "--checkpoint-every", "4", "--log-every", "1", "--image-every", "0"]
+    runs = {}
+    for n in (1, 2):
+        runs[n] = tmp_path / f"p{n}"
+        done = subprocess.run([torchrun, "--standalone", "--nproc-per-node", str(n), "-m",
+                               "pica_mi.cli.main", *fit, "--out", str(runs[n])], env=env,
+                              capture_output=True, text=True, timeout=600)
+        assert done.returncode == 0, done.stderr[-3000:]
+    assert "2 processes" in done.stdout
+    models = [torch.load(CheckpointDir(runs[n] / "checkpoints").list()[-1][1],
+                         weights_only=True)["model"] for n in (1, 2)]
+    init = torch.load(runs[1] / "init.pt", weights_only=True)
+    moved = 0
+    for k, v in models[0].items():
+        assert torch.allclose(v, models[1][k], rtol=1e-3, atol=1e-5), k
+        moved += not torch.equal(v, init[k])
+    assert moved > 0                                     # the fit changed the model
+    for a, b in zip(read_metrics(runs[1]), read_metrics(runs[2])):
+        assert a["loss"] == pytest.approx(b["loss"], rel=1e-3)
