@@ -187,9 +187,10 @@ def main() -> None:
     per_case: dict = {c: [] for c in cases}
     t0 = time.time()
     for clip in clips:
-        coeffs = data._coefficients
+        from pica_mi.hfagp.datamanager import Frame
+
         frames = data.capture.segments[clip]
-        jaw_true = [float(coeffs.get((clip, f), {}).get("jawOpen", 0.0)) for f in frames]
+        jaw_true = [data.weight(Frame(clip, f), "jawOpen") for f in frames]
         tracked = out / clip / "truth_tracked"
         s = track_video(video / "preview" / f"{clip}.mp4", tracked, segment=clip,
                         overwrite=True, progress=False)

@@ -152,6 +152,15 @@ class MonocularData:
             self._rgb[key] = x
         return x
 
+    @property
+    def has_coefficients(self) -> bool:
+        """Whether any frame carries expression coefficients."""
+        return bool(self._coefficients)
+
+    def weight(self, fr: Frame, name: str) -> float:
+        """One expression coefficient of ``fr`` by name (0 where the frame has none)."""
+        return float((self._coefficients.get((fr.segment, fr.frame)) or {}).get(name, 0.0))
+
     def coefficients(self, fr: Frame) -> torch.Tensor:
         """(E,) the frame's expression coefficients."""
         expr = self._coefficients.get((fr.segment, fr.frame))

@@ -215,8 +215,7 @@ def _capture_input(method, root: Path, driver, segment, max_frames, shuffle_audi
     if segment is None:
         segment = (data.heldout_frames or data.train_frames)[0].segment
     frames = frames_of(data, segment)[:max_frames]
-    has_coefficients = bool(data._coefficients)
-    feeds = ("rgb",) + (("3dmm",) if has_coefficients else ()) + ("audio",)
+    feeds = ("rgb",) + (("3dmm",) if data.has_coefficients else ()) + ("audio",)
     driver = _driver_for(method, feeds, driver, f"capture {root.name}")
     audio = None
     try:
@@ -233,9 +232,8 @@ def _capture_input(method, root: Path, driver, segment, max_frames, shuffle_audi
     poses = [_relative_pose(data.head_pose(fr), data.camera, method.data.camera)
              for fr in frames]
     jaw = None
-    if has_coefficients:
-        jaw = np.array([float(data._coefficients.get((fr.segment, fr.frame), {})
-                              .get("jawOpen", 0.0)) for fr in frames])
+    if data.has_coefficients:
+        jaw = np.array([data.weight(fr, "jawOpen") for fr in frames])
     return DriverClip(driver, inputs, data.fps, audio=audio, poses=poses, jaw_open=jaw,
                       source={"kind": "capture", "path": str(root), "segment": segment,
                               "same_video": same, "frames": len(frames)})
@@ -376,9 +374,9 @@ def _lip_sync(method, clip: DriverClip, truth_frames, out: Path, progress: bool)
         if k < F:
             measured[k] = float((rec.get("expression") or {}).get("jawOpen", 0.0))
     if truth_frames is not None:
-        coeffs = method.data._coefficients
-        truth = np.array([float(coeffs.get((fr.segment, fr.frame), {}).get("jawOpen", 0.0))
-                          for fr in truth_frames]) if coeffs else None
+        d = method.data
+        truth = np.array([d.weight(fr, "jawOpen") for fr in truth_frames]) \
+            if d.has_coefficients else None
         truth_from = f"truth clip {truth_frames[0].segment}"
     else:
         truth, truth_from = clip.jaw_open, "the input's coefficients"

@@ -15,6 +15,12 @@ one clip are not independent, so every interval is a bootstrap over **blocks** o
 that varies; each run is set against the first, image by image, by the PSNR difference with
 a block-clustered interval (:func:`pica_mi.metrics.stats.clustered_mean`).
 
+The training view is also summarised over the **most extreme** ``large_share`` of the scored
+frames (:meth:`~pica_mi.hfagp.datamanager.MonocularData.extremity`: expression and head
+turn), where a fit on a few mild frames should fall behind. A run is scored through its first
+driver, or through another of its drivers given as ``method.report_driver`` (``LABEL=RUN@
+DRIVER`` on the command line: one shared basis scored through each driver).
+
 Written: ``DIR/report.json`` (settings, runs, every image's record, the summaries and the
 paired differences), ``DIR/report.md`` and ``DIR/frames.png`` (truth and every run at the
 training view and 20 degrees off, for a few frames).
