@@ -22,7 +22,9 @@ most closed and most open frame (by the true jawOpen), and beside it the jawOpen
 one clip (``F`` with ``_curves`` before its suffix). ``--figure-only`` draws them from an
 earlier run's ``--out`` and ``--json`` without reenacting again.
 
-Usage: python benchmarks/lip_sync.py --video DIR --rgb RUN --3dmm RUN --audio RUN --out DIR
+Runs not given leave their rows out.
+
+Usage: python benchmarks/lip_sync.py --video DIR [--rgb RUN] [--3dmm RUN] [--audio RUN] --out DIR
        [--json F] [--figure F [--figure-only]] [--threads N]
 """
 from __future__ import annotations
@@ -101,6 +103,7 @@ def figures(video: Path, out: Path, record: dict, path: Path) -> None:
     from pica_mi.metrics.figures import image_table
 
     cap = Capture.open(video)
+    shown = [c for c in FIGURE_CASES if c in record["per_clip"]]
     main_camera = sorted(set(cap.camera_ids) - set(cap.manifest.get("camera_frames") or {}))[0]
     rows, labels = [], []
     for clip_rec in record["per_clip"]["truth video"]:
@@ -115,14 +118,14 @@ def figures(video: Path, out: Path, record: dict, path: Path) -> None:
             xc, half = int(xs.mean()), int(0.3 * (xs.max() - xs.min()))
             crop = (slice(y0, y1), slice(max(0, xc - half), xc + half))
             row = [cap.image(clip, frames[k], main_camera)[crop]]
-            for case in FIGURE_CASES:
+            for case in shown:
                 mp4 = out / clip / case.replace(", ", "_") / "reenact.mp4"
                 row.append(_mp4_frames(mp4, {k})[k][crop])
             rows.append(row)
             labels.append(f"{clip}\nframe {k}, jawOpen {jaw[k]:.2f}")
-    image_table(rows, path, ["truth", *FIGURE_CASES], labels=labels,
+    image_table(rows, path, ["truth", *shown], labels=labels,
                 title="the mouth at each clip's most closed and most open frame")
-    clip_rec = max(record["per_clip"]["audio"], key=lambda c: np.nanstd(
+    clip_rec = max(record["per_clip"]["truth video"], key=lambda c: np.nanstd(
         np.asarray(c["jaw_true"], float)))
     clip = clip_rec["clip"]
     fig, ax = plt.subplots(figsize=(9, 3.2))
@@ -130,6 +133,8 @@ def figures(video: Path, out: Path, record: dict, path: Path) -> None:
     ax.plot(t, clip_rec["jaw_true"], "k-", lw=2, label="truth")
     for case, style in (("truth video", "k:"), ("rgb", "C0-"), ("3dmm, true", "C1-"),
                         ("audio", "C2-"), ("audio, shuffled", "C3--")):
+        if case not in record["per_clip"]:
+            continue
         rec = next(c for c in record["per_clip"][case] if c["clip"] == clip)
         y = np.array([np.nan if v is None else v for v in rec["jaw_tracked"]], float)
         r = (rec.get("jaw_open") or {}).get("r_at_0")
@@ -146,9 +151,9 @@ def figures(video: Path, out: Path, record: dict, path: Path) -> None:
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--video", required=True)
-    ap.add_argument("--rgb", required=True)
-    ap.add_argument("--3dmm", dest="coeffs", required=True)
-    ap.add_argument("--audio", required=True)
+    ap.add_argument("--rgb", default=None)
+    ap.add_argument("--3dmm", dest="coeffs", default=None)
+    ap.add_argument("--audio", default=None)
     ap.add_argument("--out", required=True)
     ap.add_argument("--clips", nargs="+", default=None, help="default: every held-out clip")
     ap.add_argument("--shuffle-seed", type=int, default=0)
@@ -178,10 +183,11 @@ def main() -> None:
     from pica_mi.track.tracker import track_video
 
     video, out = Path(args.video), Path(args.out)
-    runs = {"rgb": open_run(args.rgb, video_dir=video),
-            "3dmm": open_run(args.coeffs, video_dir=video),
-            "audio": open_run(args.audio, video_dir=video)}
-    data = runs["rgb"].data
+    given = {"rgb": args.rgb, "3dmm": args.coeffs, "audio": args.audio}
+    runs = {driver: open_run(path, video_dir=video) for driver, path in given.items() if path}
+    if not runs:
+        raise SystemExit("give at least one of --rgb, --3dmm, --audio")
+    data = next(iter(runs.values())).data
     clips = args.clips or list(dict.fromkeys(f.segment for f in data.heldout_frames))
     cases = ["truth video", "rgb", "3dmm, true", "3dmm, tracked", "audio", "audio, shuffled"]
     per_case: dict = {c: [] for c in cases}
@@ -214,6 +220,8 @@ def main() -> None:
                 ("audio", "audio", video, {}),
                 ("audio, shuffled", "audio", video, {"shuffle": args.shuffle_seed})]
         for case, driver, source, opts in plan:
+            if driver not in runs:
+                continue
             method = runs[driver]
             segment = clip
             inp = load_driver_input(method, source, driver=driver, segment=segment,
@@ -234,6 +242,8 @@ def main() -> None:
             print(f"{clip} {case}: PSNR {per_case[case][-1]['psnr']:.2f} dB"
                   + (f", jawOpen r {ls['correlation']['r_at_0']:.2f} (lag 0)"
                      if ls.get("correlation") else ""), flush=True)
+    per_case = {case: rows for case, rows in per_case.items() if rows}
+    cases = list(per_case)
     summary = {case: _pooled(rows) for case, rows in per_case.items()}
     for case, rows in per_case.items():
         for row in rows:
@@ -242,7 +252,7 @@ def main() -> None:
                 if row.get(key) is not None:
                     row[key] = [None if not np.isfinite(v) else round(float(v), 5)
                                 for v in row[key]]
-    r_audio = (summary["audio"].get("jaw_open") or {}).get("r_at_0")
+    r_audio = (summary.get("audio", {}).get("jaw_open") or {}).get("r_at_0")
     write_result(args.json, "lip_sync",
                  "HFA-GP's audio-driven avatar: jawOpen of its tracked renders against the "
                  "truth, Pearson r at lag 0, pooled over the held-out clips",
@@ -250,10 +260,11 @@ def main() -> None:
                  target="audio: r >= 0.7 at a lag of at most one frame, shuffled |r| < 0.2, "
                         "PSNR >= 24 dB; 3DMM with true coefficients >= 25 dB",
                  video=str(video), clips=clips,
-                 runs={"rgb": args.rgb, "3dmm": args.coeffs, "audio": args.audio},
-                 summary=summary, per_clip=per_case, seconds=round(time.time() - t0, 1),
+                 runs=given, summary=summary, per_clip=per_case,
+                 seconds=round(time.time() - t0, 1),
                  tracked_against_true_coefficients=paired_drop(out, clips, "3dmm, tracked",
-                                                               "3dmm, true"))
+                                                               "3dmm, true")
+                 if "3dmm" in runs else None)
     if args.figure and args.json:
         figures(video, out, json.loads(Path(args.json).read_text()), Path(args.figure))
     for case in cases:
