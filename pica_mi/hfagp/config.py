@@ -30,9 +30,10 @@ class MonocularConfig:
             ``lr``.
         train_frames: train on this many of the video's training frames, the mildest
             (:meth:`MonocularData.extremity`; 0: all).
-        loss_space: where the squared error is taken: ``linear`` RGB, or ``srgb`` (the
-            encoding the images are scored in; it weighs errors in dark parts, the mouth's
-            inside, the eyes, the hair, about as the 8-bit metrics do).
+        loss_space: where the squared error is taken: ``srgb`` (the encoding the images are
+            scored in, as the paper's images are; it weighs errors in dark parts, the mouth's
+            inside, the eyes, the hair, as the 8-bit metrics do) or ``linear`` RGB (runs
+            written before the option, whose records lack it, read as ``linear``).
         batch_size, ray_grid: frames per step, and a ray per cell of a ray_grid^2 grid over
             each frame's head box.
         lambda_lpips, lpips_patch, lpips_stride: LPIPS on one patch of a step's first frame
@@ -50,7 +51,7 @@ class MonocularConfig:
     finetune_from: int = 2000
     generator_lr_scale: float = 0.3
     train_frames: int = 0
-    loss_space: str = "linear"
+    loss_space: str = "srgb"
     batch_size: int = 4
     ray_grid: int = 12
     lambda_lpips: float = 0.0
@@ -111,4 +112,5 @@ class MonocularConfig:
     @classmethod
     def from_json(cls, data: dict) -> MonocularConfig:
         names = {f.name for f in dataclasses.fields(cls)}
+        data = {"loss_space": "linear", **data}      # what runs before the option trained on
         return cls(**{k: v for k, v in data.items() if k in names})

@@ -5,8 +5,8 @@ A frame's driver input (its image, its expression coefficients or its speech) go
 the driver's encoder to K coefficients ``alpha``, the personalized basis makes them a W+
 latent ``w = Q alpha + delta`` (:mod:`pica_mi.hfagp.basis`), and the prior's generator
 renders ``w`` at the video's camera and the frame's head pose, over the camera's background
-plate. Loss: the squared error of ``ray_grid^2`` rays per frame over its head box (linear
-RGB, or sRGB with ``loss_space="srgb"``), plus optional LPIPS on a patch.
+plate. Loss: the squared error of ``ray_grid^2`` rays per frame over its head box, on sRGB
+(``loss_space``, the default) or linear RGB, plus optional LPIPS on a patch.
 
 **Two stages** (the paper's): up to step ``finetune_from`` the generator is frozen and only
 the encoders and the basis learn; after it the generator trains too, its optimiser group

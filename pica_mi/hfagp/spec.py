@@ -33,8 +33,8 @@ FIT_OPTIONS = (
     ConfigOption("--train-frames", "train_frames",
                  "train on the N mildest training frames only (smallest expression and "
                  "head turn; default 0: all)"),
-    ConfigOption("--loss-space", "loss_space", "the squared error on linear RGB (default) or "
-                 "on sRGB, the encoding the images are scored in", choices=("linear", "srgb"),
+    ConfigOption("--loss-space", "loss_space", "the squared error on sRGB, the encoding the "
+                 "images are scored in (default), or on linear RGB", choices=("srgb", "linear"),
                  type=str),
     ConfigOption("--ray-grid", "ray_grid",
                  "G: one random ray per cell of a G x G grid over each frame's head box "

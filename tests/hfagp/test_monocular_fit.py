@@ -225,7 +225,11 @@ def test_the_srgb_loss_is_the_squared_error_of_the_encoded_colours(tiny_video, t
 
     from pica_mi.prior.method import srgb_torch
 
-    lin = _method(tiny_video, tiny_prior_dir)
+    from pica_mi.hfagp.config import MonocularConfig
+
+    assert MonocularConfig().loss_space == "srgb"
+    assert MonocularConfig.from_json({"k": 4}).loss_space == "linear"    # an older run's record
+    lin = _method(tiny_video, tiny_prior_dir, loss_space="linear")
     srgb = _method(tiny_video, tiny_prior_dir, loss_space="srgb")
     out_l = lin.training_step(1, np.random.default_rng(0))
     out_s = srgb.training_step(1, np.random.default_rng(0))
