@@ -49,7 +49,8 @@ class MethodSpec:
     folder of this method (``pica.json``); ``data_option``: the ``fit`` option naming what is
     fitted (``capture``, ``corpus``); ``splits``: the evaluation splits the method offers
     (names of :data:`pica_mi.train.splits.SPLIT_VOCABULARY`); ``eval_options``: the ``eval``
-    options it reads (``views``, ``samples``) beyond the common ones."""
+    options it reads (``views``, ``samples``) beyond the common ones; ``use_masks_from(method,
+    path)``: score against the masks of another capture or corpus (``eval --masks-from``)."""
 
     name: str
     help: str
@@ -73,6 +74,7 @@ class MethodSpec:
     summary: Callable | None = None
     grid_title: Callable | None = None
     example: Callable | None = None
+    use_masks_from: Callable | None = None
     title: str = ""
 
     @property

@@ -254,6 +254,12 @@ class Capture:
     def mesh_path(self, segment: str, frame: str | int) -> Path | None:
         return None
 
+    def topology_path(self, segment: str, frame: str | int) -> Path | None:
+        """The file the mesh topology (faces, texture coordinates) of a frame is read from:
+        the tracked mesh itself unless the layout keeps vertices apart (Multiface's
+        ``.bin``)."""
+        return self.mesh_path(segment, frame)
+
     def head_pose_path(self, segment: str, frame: str | int) -> Path | None:
         return None
 
@@ -385,7 +391,7 @@ class Capture:
         ``uvs`` is (0, 2) and ``face_uvs`` (0, 3) when that mesh has no texture coordinates."""
         if not self._topology_done:
             for seg, f in self.frames():
-                path = self.mesh_path(seg, f)
+                path = self.topology_path(seg, f)
                 if self.has_file(path):
                     faces, uvs, face_uvs, nverts = self._parse_mesh_topology(path)
                     self._topology = (faces, uvs, face_uvs)
@@ -410,23 +416,26 @@ class Capture:
         if not self.has_file(path):
             return None
         verts = self._parse_mesh_vertices(path)
-        self.mesh_topology()
+        if self.mesh_topology() is None:
+            raise CaptureError(path, "no tracked mesh holds the topology (faces and texture "
+                                     "coordinates): the capture has vertices only")
         first, nverts = self._topology_info
         if verts.shape[0] != nverts:
             raise CaptureError(path, f"mesh has {verts.shape[0]} vertices, the topology "
                                      f"(from {first}) has {nverts}")
-        if check_topology and path != first:
-            faces, uvs, face_uvs, _ = self._parse_mesh_topology(path)
+        topo_path = self.topology_path(segment, f)
+        if check_topology and topo_path != first and self.has_file(topo_path):
+            faces, uvs, face_uvs, _ = self._parse_mesh_topology(topo_path)
             for name, mine, shared in zip(("faces", "texture coordinates", "face uv indices"),
                                           (faces, uvs, face_uvs), self._topology):
                 if mine.shape != shared.shape:
-                    raise CaptureError(path, f"{len(mine)} {name}, the topology (from {first}) "
-                                             f"has {len(shared)}")
+                    raise CaptureError(topo_path, f"{len(mine)} {name}, the topology (from "
+                                                  f"{first}) has {len(shared)}")
                 if not np.array_equal(mine, shared):
                     k = int(np.argwhere(mine != shared)[0][0])
-                    raise CaptureError(path, f"{name} differ from the topology (from {first}), "
-                                             f"first at index {k} (0-based): "
-                                             f"{mine[k].tolist()} vs {shared[k].tolist()}")
+                    raise CaptureError(topo_path, f"{name} differ from the topology (from "
+                                                  f"{first}), first at index {k} (0-based): "
+                                                  f"{mine[k].tolist()} vs {shared[k].tolist()}")
         return verts
 
     def parts(self) -> dict[str, np.ndarray]:
@@ -479,6 +488,10 @@ class Capture:
             return None
         return self._parse_head_pose(path)
 
+    def has_texture(self, segment: str, frame: str | int) -> bool:
+        """Whether :meth:`texture` has a texture for the frame."""
+        return self.has_file(self.texture_path(segment, self._check_frame(segment, frame)))
+
     def texture(self, segment: str, frame: str | int) -> np.ndarray | None:
         """(S, S, 3) float32 linear RGB view-averaged unwrapped UV texture, or None. Rows are as
         stored in the file (row 0 = top of the PNG)."""
@@ -522,7 +535,8 @@ class Capture:
         bg = sum(self.has_file(self.background_path(c)) for c in self.cameras)
         mesh = self._frame_counts(self.mesh_path)
         pose = self._frame_counts(self.head_pose_path)
-        tex = self._frame_counts(self.texture_path)
+        tex_present = sum(self.has_texture(seg, f) for seg, f in self.frames())
+        tex = (tex_present, self.num_frames - tex_present)
         return {
             "format": self.format,
             "root": str(self.root),

@@ -4,14 +4,25 @@
 Layout under the capture root (frames are 6-digit zero-padded, e.g. ``000102``)::
 
     KRT                                           cameras (format below)
+    frame_list.txt                                optional: which frames exist, "<segment> <frame>"
     images/<segment>/<cam>/<frame>.png            8/16-bit sRGB photos (or linear .exr)
     masks/<segment>/<cam>/<frame>.png             optional foreground masks
     backgrounds/<cam>.png                         optional background plates
     tracked_mesh/<segment>/<frame>.obj            HEAD-LOCAL vertices, shared topology
+    tracked_mesh/<segment>/<frame>.bin            the same vertices as float32 x y z (V * 3)
     tracked_mesh/<segment>/<frame>_transform.txt  head pose [R | t], 3x4, x_world = R x_head + t
     tracked_mesh/parts.json                       optional named parts: {name: [vertex, ...]}
     unwrapped_uv_1024/<segment>/average/<frame>.png  view-averaged UV texture
-    manifest.json                                 optional metadata
+    unwrapped_uv_1024/<segment>/<cam>/<frame>.png    one camera's unwrapped texture
+    tex_mean.png, tex_var.txt                     texture mean (0-255) and scalar variance
+    vert_mean.bin, vert_var.txt                   vertex mean (float32, V * 3) and variance
+    audio/<segment>.wav                           sound of the sentence segments
+    manifest.json                                 optional metadata (pica-mi's own captures)
+
+That is the layout of a Multiface download (``documentation/DATA_STRUCTURE.md`` of
+facebookresearch/multiface) plus what pica-mi's synthetic captures add (masks, background
+plates, parts, manifest); a download has none of those, and ``pica-mi prepare`` estimates
+masks and plates for it (:mod:`pica_mi.capture.prepare`).
 
 ``KRT`` holds, per camera, a block of: a line with the camera id; 3 lines of K; 1 line of
 the 5 distortion coefficients ``k1 k2 p1 p2 k3``; 3 lines of the world-to-camera ``[R | t]``
@@ -22,7 +33,13 @@ from the header of the camera's first image, else its background, else it is est
 
 Segments and frames are discovered from ``images/`` (from ``tracked_mesh/`` where there are
 no images); a frame with both a ``.png`` and an ``.exr`` image uses the PNG. Camera folders not
-in KRT are an error.
+in KRT are an error. Where ``frame_list.txt`` exists it says which frames the capture has:
+frames on disk that it does not list are left out, and a listed frame without an image in any
+camera is an error naming the line. Vertices are read from a frame's ``.bin`` where it has one
+(as Multiface's own loader does) and from its ``.obj`` otherwise; the topology (faces and
+texture coordinates) comes from the first ``.obj``. A frame without a view-averaged texture
+gets the mean of its per-camera textures (texels that are 0 in a camera's texture are unseen
+there, Multiface's convention).
 
 Multiface stores unwrapped textures upside down relative to UV ``v`` (its loader flips
 rows); :meth:`Capture.texture` returns them as stored.
@@ -40,12 +57,16 @@ from pica_mi.capture.camera import Camera, check_rotation
 from pica_mi.capture.capture import (Capture, frame_id, read_manifest, register_format,
                                      sort_frame_ids)
 from pica_mi.capture.errors import CaptureError
-from pica_mi.capture.images import image_size, write_image, write_mask
+from pica_mi.capture.images import image_size, read_image, write_image, write_mask
 from pica_mi.io import atomic_write_text
 
 KRT_NAME = "KRT"
 MANIFEST_NAME = "manifest.json"
 PARTS_NAME = "parts.json"
+FRAME_LIST_NAME = "frame_list.txt"
+TEXTURE_FOLDER = "unwrapped_uv_1024"
+STATISTICS_FILES = {"tex_mean": "tex_mean.png", "tex_var": "tex_var.txt",
+                    "vert_mean": "vert_mean.bin", "vert_var": "vert_var.txt"}
 _KRT_ROWS = (("K row 1", 3), ("K row 2", 3), ("K row 3", 3), ("distortion", 5),
              ("[R|t] row 1", 4), ("[R|t] row 2", 4), ("[R|t] row 3", 4))
 
@@ -353,6 +374,136 @@ def read_head_pose(path: str | os.PathLike) -> np.ndarray:
     return m
 
 
+# ---------------------------------------------------------------------------- frame list
+def read_frame_list(path: str | os.PathLike) -> dict[str, dict[str, int]]:
+    """``frame_list.txt``: ``{segment: {frame: line}}`` (segments in the order they first
+    appear, ``line`` 1-based). Lines are ``<segment> <frame>``; empty lines and lines starting
+    with ``#`` are skipped; anything else raises CaptureError naming the line."""
+    path = Path(path)
+    out: dict[str, dict[str, int]] = {}
+    for no, line in enumerate(_read_text(path).splitlines(), 1):
+        text = line.strip()
+        if not text or text.startswith("#"):
+            continue
+        toks = text.split()
+        if len(toks) != 2:
+            raise CaptureError(f"{path}:{no}", f"expected '<segment> <frame>', got "
+                                               f"{text[:60]!r}")
+        seg, frame = toks
+        if any(ch in seg + frame for ch in "/\\") or seg in (".", "..") or frame in (".", ".."):
+            raise CaptureError(f"{path}:{no}", f"segment and frame must be plain names, got "
+                                               f"{text[:60]!r}")
+        out.setdefault(seg, {}).setdefault(frame, no)
+    return out
+
+
+def format_frame_list(segments: Mapping[str, Iterable[str]]) -> str:
+    """``frame_list.txt`` text: one ``<segment> <frame>`` line per frame."""
+    return "".join(f"{seg} {frame_id(f)}\n" for seg, frames in segments.items() for f in frames)
+
+
+# ---------------------------------------------------------------------------- camera split
+def read_camera_split(path: str | os.PathLike, camera_ids: Iterable[str],
+                      key: str | None = None) -> tuple[list[str], list[str]]:
+    """``(train, heldout)`` camera ids of a Multiface ``camera-split-config*.json``
+    (``{"full": {"train": [...], "test": [...], "visual": [...]}}``; ``key`` picks the
+    top-level entry, default the only one or ``full``). Held out: the ``test`` cameras that
+    are not ``train`` cameras; where ``test`` repeats ``train`` (Multiface's published
+    configurations split segments, not cameras), the capture's cameras the split does not
+    train on. Both lists keep the order of ``camera_ids``. CaptureError for a file that is
+    not of that form, a camera the capture does not have, or an empty side."""
+    path = Path(path)
+    known = [str(c) for c in camera_ids]
+    try:
+        data = json.loads(_read_text(path))
+    except json.JSONDecodeError as exc:
+        raise CaptureError(path, f"not valid JSON ({exc})") from None
+    if not isinstance(data, dict) or not data:
+        raise CaptureError(path, "expected a JSON object such as {\"full\": {\"train\": [...], "
+                                 "\"test\": [...]}}")
+    if key is None:
+        key = "full" if "full" in data or len(data) != 1 else next(iter(data))
+    entry = data.get(key)
+    if not isinstance(entry, dict) or not isinstance(entry.get("train"), list):
+        raise CaptureError(path, f"entry {key!r} must be an object with a 'train' list of "
+                                 f"camera ids (entries: {', '.join(map(str, data))})")
+    lists = {}
+    for side in ("train", "test"):
+        ids = entry.get(side, [])
+        if not isinstance(ids, list) or not all(isinstance(c, (str, int)) for c in ids):
+            raise CaptureError(path, f"{key}.{side} must be a list of camera ids")
+        ids = [str(c) for c in ids]
+        unknown = [c for c in ids if c not in known]
+        if unknown:
+            raise CaptureError(path, f"{key}.{side} names camera(s) {', '.join(unknown[:5])}"
+                                     f"{' ...' if len(unknown) > 5 else ''} that the capture "
+                                     f"does not have ({len(known)} cameras in KRT)")
+        lists[side] = set(ids)
+    train = [c for c in known if c in lists["train"]]
+    heldout = [c for c in known if c in lists["test"] and c not in lists["train"]]
+    if not heldout:
+        heldout = [c for c in known if c not in lists["train"]]
+    if not train:
+        raise CaptureError(path, f"{key}.train is empty")
+    if not heldout:
+        raise CaptureError(path, f"{key}: every camera of the capture is a training camera, "
+                                 "none is left to hold out")
+    return train, heldout
+
+
+def format_camera_split(train: Iterable[str], test: Iterable[str], key: str = "full") -> str:
+    """A camera split JSON in Multiface's form (``visual``: the first two test cameras)."""
+    test = [str(c) for c in test]
+    return json.dumps({key: {"train": [str(c) for c in train], "test": test,
+                             "visual": test[:2]}}, indent=4) + "\n"
+
+
+# ---------------------------------------------------------------------------- .bin vertices
+def read_bin_vertices(path: str | os.PathLike, n_vertices: int | None = None) -> np.ndarray:
+    """(V, 3) float32 vertices of a Multiface ``.bin`` (little-endian float32 x y z per
+    vertex). CaptureError for a length that is not a multiple of 3 floats, or not
+    ``3 * n_vertices`` where that is given, and for non-finite values."""
+    path = Path(path)
+    try:
+        raw = path.read_bytes()
+    except FileNotFoundError:
+        raise CaptureError(path, "file not found") from None
+    except OSError as exc:
+        raise CaptureError(path, f"cannot read ({exc})") from None
+    if len(raw) % 12:
+        raise CaptureError(path, f"{len(raw)} bytes is not a whole number of vertices "
+                                 f"(12 bytes, float32 x y z, each)")
+    v = np.frombuffer(raw, dtype="<f4").reshape(-1, 3).astype(np.float32)
+    if n_vertices is not None and len(v) != n_vertices:
+        raise CaptureError(path, f"{len(v)} vertices ({len(raw) // 4} float32 values), the "
+                                 f"topology has {n_vertices} ({3 * n_vertices} values)")
+    bad = ~np.isfinite(v).all(axis=1)
+    if bad.any():
+        raise CaptureError(path, f"non-finite vertex coordinates (first at vertex "
+                                 f"{int(np.argmax(bad))})")
+    return v
+
+
+def write_bin_vertices(path: str | os.PathLike, vertices: np.ndarray) -> Path:
+    """Write (V, 3) vertices as a Multiface ``.bin`` atomically; returns the path."""
+    from pica_mi.io import atomic_write_bytes
+
+    v = np.asarray(vertices, dtype="<f4")
+    if v.ndim != 2 or v.shape[1] != 3 or not np.all(np.isfinite(v)):
+        raise CaptureError(path, f"vertices must be finite (V, 3), got shape {v.shape}")
+    return atomic_write_bytes(path, v.tobytes())
+
+
+def _read_scalar(path: Path) -> float:
+    try:
+        vals = np.array(_read_text(path).split(), dtype=np.float64)
+    except ValueError:
+        raise CaptureError(path, "expected one number") from None
+    if vals.size != 1 or not np.isfinite(vals[0]) or vals[0] < 0:
+        raise CaptureError(path, f"expected one finite number >= 0, got {vals.size} values")
+    return float(vals[0])
+
+
 # ---------------------------------------------------------------------------- reader
 def is_multiface(path: Path) -> bool:
     """Whether ``path`` is a Multiface capture: a ``KRT`` file, or a folder holding one."""
@@ -386,11 +537,15 @@ class MultifaceCapture(Capture):
         self._image_index: dict[tuple[str, str], set[str]] = {}
         self._exr_frames: dict[tuple[str, str], set[str]] = {}
         segments = self._discover_images(root, known)
+        source = "images"
         if not segments:
-            segments = self._discover_meshes(root)
+            segments, source = self._discover_meshes(root), "tracked_mesh"
         if not any(segments.values()):
             raise CaptureError(root, "capture has no frames (images/ and tracked_mesh/ are "
                                      "empty or missing)")
+        self.frame_list_path: Path | None = None
+        if (root / FRAME_LIST_NAME).is_file():
+            segments = self._apply_frame_list(root / FRAME_LIST_NAME, segments, source)
         self.size_source: dict[str, str] = {}
         sizes = manifest.get("image_sizes", {}) if isinstance(manifest, dict) else {}
         cameras: dict[str, Camera] = {}
@@ -440,10 +595,30 @@ class MultifaceCapture(Capture):
         for seg_dir in sorted(p for p in meshes.iterdir() if p.is_dir()
                               and not p.name.startswith(".")):
             stems = {e.name[:-4] for e in os.scandir(seg_dir)
-                     if e.name.endswith(".obj") and not e.name.startswith(".")}
+                     if e.name.endswith((".obj", ".bin")) and not e.name.startswith(".")}
             if stems:
                 segments[seg_dir.name] = sort_frame_ids(stems)
         return segments
+
+    def _apply_frame_list(self, path: Path, found: dict[str, list[str]], source: str
+                          ) -> dict[str, list[str]]:
+        """The segments and frames ``frame_list.txt`` lists, each checked against what was
+        found on disk under ``source`` (``images`` or ``tracked_mesh``)."""
+        listed = read_frame_list(path)
+        if not listed:
+            raise CaptureError(path, "frame list is empty")
+        have = {seg: set(frames) for seg, frames in found.items()}
+        missing = [(line, seg, f) for seg, frames in listed.items() for f, line in frames.items()
+                   if f not in have.get(seg, ())]
+        if missing:
+            line, seg, f = min(missing)
+            where = (f"{source}/{seg}/<camera>/{f}.png" if source == "images"
+                     else f"{source}/{seg}/{f}.obj or .bin")
+            more = f" (and {len(missing) - 1} more listed frames)" if len(missing) > 1 else ""
+            raise CaptureError(f"{path}:{line}", f"segment {seg!r} frame {f!r} is listed but "
+                                                 f"the capture has no {where}{more}")
+        self.frame_list_path = path
+        return {seg: sort_frame_ids(frames) for seg, frames in listed.items()}
 
     def _find_size(self, root: Path, cid: str, segments: dict[str, list[str]], sizes
                    ) -> tuple[tuple[int, int] | None, str]:
@@ -483,18 +658,101 @@ class MultifaceCapture(Capture):
         return self.root / "backgrounds" / f"{cam}.png"
 
     def mesh_path(self, segment, frame):
+        """The ``.bin`` vertices where the frame has them, else its ``.obj``."""
+        folder = self.root / "tracked_mesh" / segment
+        stem = frame_id(frame)
+        if f"{stem}.bin" in self._listing(folder):
+            return folder / f"{stem}.bin"
+        return folder / f"{stem}.obj"
+
+    def topology_path(self, segment, frame):
         return self.root / "tracked_mesh" / segment / f"{frame_id(frame)}.obj"
 
     def head_pose_path(self, segment, frame):
         return self.root / "tracked_mesh" / segment / f"{frame_id(frame)}_transform.txt"
 
     def texture_path(self, segment, frame):
-        return self.root / "unwrapped_uv_1024" / segment / "average" / f"{frame_id(frame)}.png"
+        return self.root / TEXTURE_FOLDER / segment / "average" / f"{frame_id(frame)}.png"
+
+    def view_texture_path(self, segment, frame, cam):
+        """Camera ``cam``'s unwrapped texture of the frame."""
+        return self.root / TEXTURE_FOLDER / segment / cam / f"{frame_id(frame)}.png"
+
+    def view_texture(self, segment: str, frame: str | int, cam: str) -> np.ndarray | None:
+        """(S, S, 3) float32 linear RGB of camera ``cam``'s unwrapped texture, or None."""
+        f = self._check_frame(segment, frame)
+        self.camera(cam)
+        path = self.view_texture_path(segment, f, cam)
+        if not self.has_file(path):
+            return None
+        return self._cached(("view_texture", segment, f, cam),
+                            lambda: read_image(path)[:, :, :3].copy())
+
+    def has_texture(self, segment: str, frame: str | int) -> bool:
+        """Whether the frame has a view-averaged texture or per-camera textures to average."""
+        f = self._check_frame(segment, frame)
+        return self.has_file(self.texture_path(segment, f)) or any(
+            self.has_file(self.view_texture_path(segment, f, c)) for c in self.cameras)
+
+    def texture(self, segment, frame):
+        """The view-averaged texture (see :meth:`Capture.texture`); where the frame has none,
+        the mean of its per-camera textures over the cameras that see each texel (non-zero
+        there)."""
+        f = self._check_frame(segment, frame)
+        if self.has_file(self.texture_path(segment, f)):
+            return super().texture(segment, f)
+        views = [c for c in self.cameras if self.has_file(self.view_texture_path(segment, f, c))]
+        if not views:
+            return None
+
+        def average():
+            total = count = None
+            for c in views:
+                tex = read_image(self.view_texture_path(segment, f, c))[:, :, :3]
+                seen = np.any(tex > 0, axis=2, keepdims=True).astype(np.float32)
+                if total is None:
+                    total, count = np.zeros_like(tex), np.zeros_like(seen)
+                elif tex.shape != total.shape:
+                    raise CaptureError(self.view_texture_path(segment, f, c),
+                                       f"texture is {tex.shape[1]}x{tex.shape[0]}, camera "
+                                       f"{views[0]}'s is {total.shape[1]}x{total.shape[0]}")
+                total += tex * seen
+                count += seen
+            return (total / np.maximum(count, 1.0)).astype(np.float32)
+
+        return self._cached(("texture", segment, f), average)
+
+    def statistics(self) -> dict:
+        """Multiface's statistics files, each None where absent: ``tex_mean`` (S, S, 3)
+        float32 in 0-255 as stored (sRGB values, rows as in the file), ``tex_var`` (float),
+        ``vert_mean`` (V, 3) float32, ``vert_var`` (float). CaptureError for a malformed file
+        or a ``vert_mean`` whose length is not the tracked meshes' vertex count."""
+        out: dict = {k: None for k in STATISTICS_FILES}
+        paths = {k: self.root / name for k, name in STATISTICS_FILES.items()}
+        if paths["tex_mean"].is_file():
+            from pica_mi.capture.images import linear_to_srgb
+
+            out["tex_mean"] = (linear_to_srgb(read_image(paths["tex_mean"])[:, :, :3]) * 255.0
+                               ).astype(np.float32)
+        for k in ("tex_var", "vert_var"):
+            if paths[k].is_file():
+                out[k] = _read_scalar(paths[k])
+        if paths["vert_mean"].is_file():
+            n = None
+            if self.mesh_topology() is not None:
+                n = self._topology_info[1]
+            out["vert_mean"] = read_bin_vertices(paths["vert_mean"], n)
+        return out
+
+    def audio_path(self, segment: str) -> Path:
+        return self.root / "audio" / f"{segment}.wav"
 
     def parts_path(self):
         return self.root / "tracked_mesh" / PARTS_NAME
 
     def _parse_mesh_vertices(self, path):
+        if path.suffix == ".bin":
+            return read_bin_vertices(path)
         return read_obj(path, vertices_only=True)["vertices"]
 
     def _parse_mesh_topology(self, path):
@@ -505,9 +763,32 @@ class MultifaceCapture(Capture):
         return read_head_pose(path)
 
     def _extra_problems(self) -> list[str]:
-        return [f"camera {c!r}: image size unknown (no manifest entry, image or background); "
-                f"estimated {self.cameras[c].width}x{self.cameras[c].height} from the principal "
-                f"point" for c, s in self.size_source.items() if s == "estimated"]
+        problems = [f"camera {c!r}: image size unknown (no manifest entry, image or "
+                    f"background); estimated {self.cameras[c].width}x{self.cameras[c].height} "
+                    f"from the principal point"
+                    for c, s in self.size_source.items() if s == "estimated"]
+        if self.mesh_topology() is None and any(
+                self.has_file(self.mesh_path(s, f)) for s, f in self.frames()):
+            problems.append("tracked meshes: .bin vertices but no .obj, so no topology (faces "
+                            "and texture coordinates)")
+        try:
+            self.statistics()
+        except CaptureError as exc:
+            problems.append(str(exc))
+        return problems
+
+    def summary(self) -> dict:
+        """:meth:`Capture.summary` plus what only the Multiface layout has: the frame list,
+        per-camera textures, the statistics files and audio."""
+        info = super().summary()
+        views = sum(self.has_file(self.view_texture_path(s, f, c)) for s, f in self.frames()
+                    for c in self.cameras if self.expects_view(s, f, c))
+        info["frame_list"] = self.frame_list_path is not None
+        info["view_textures"] = {"present": views}
+        info["statistics"] = [k for k, name in STATISTICS_FILES.items()
+                              if (self.root / name).is_file()]
+        info["audio"] = [s for s in self.segments if self.audio_path(s).is_file()]
+        return info
 
 
 # ---------------------------------------------------------------------------- writer
@@ -601,6 +882,47 @@ class MultifaceWriter:
         path = (self.root / "unwrapped_uv_1024" / _name(segment, "segment") / "average"
                 / f"{_name(frame_id(frame), 'frame')}.png")
         return write_image(path, linear_rgb, bit_depth=bit_depth)
+
+    def write_tracked_vertices(self, segment: str, frame: str | int, vertices: np.ndarray
+                               ) -> Path:
+        """The frame's HEAD-LOCAL vertices (V, 3) as Multiface's ``<frame>.bin``."""
+        path = (self.root / "tracked_mesh" / _name(segment, "segment")
+                / f"{_name(frame_id(frame), 'frame')}.bin")
+        return write_bin_vertices(path, vertices)
+
+    def write_view_texture(self, segment: str, frame: str | int, cam: str,
+                           linear_rgb: np.ndarray, bit_depth: int = 8) -> Path:
+        """Camera ``cam``'s unwrapped texture of the frame (0 where the camera does not see
+        a texel)."""
+        path = (self.root / TEXTURE_FOLDER / _name(segment, "segment") / _name(cam, "camera")
+                / f"{_name(frame_id(frame), 'frame')}.png")
+        return write_image(path, linear_rgb, bit_depth=bit_depth)
+
+    def write_frame_list(self, segments: Mapping[str, Iterable[str]]) -> Path:
+        """``frame_list.txt`` naming the given ``{segment: [frame, ...]}``."""
+        for seg, frames in segments.items():
+            _name(seg, "segment")
+            for f in frames:
+                _name(frame_id(f), "frame")
+        return atomic_write_text(self.root / FRAME_LIST_NAME, format_frame_list(segments))
+
+    def write_statistics(self, tex_mean_srgb255: np.ndarray, tex_var: float,
+                         vert_mean: np.ndarray, vert_var: float) -> list[Path]:
+        """Multiface's ``tex_mean.png`` (S, S, 3) in 0-255 sRGB values, ``tex_var.txt``,
+        ``vert_mean.bin`` (V, 3) and ``vert_var.txt``."""
+        from pica_mi.capture.images import srgb_to_linear
+
+        mean01 = np.clip(np.asarray(tex_mean_srgb255, np.float64) / 255.0, 0.0, 1.0)
+        return [write_image(self.root / STATISTICS_FILES["tex_mean"], srgb_to_linear(mean01)),
+                atomic_write_text(self.root / STATISTICS_FILES["tex_var"], f"{float(tex_var)!r}\n"),
+                write_bin_vertices(self.root / STATISTICS_FILES["vert_mean"], vert_mean),
+                atomic_write_text(self.root / STATISTICS_FILES["vert_var"],
+                                  f"{float(vert_var)!r}\n")]
+
+    def write_camera_split(self, name: str, train: Iterable[str], test: Iterable[str]) -> Path:
+        """A Multiface camera split ``<name>`` (e.g. ``camera-split-config.json``)."""
+        return atomic_write_text(self.root / _name(name, "file name"),
+                                 format_camera_split(train, test))
 
     def write_manifest(self, manifest: dict) -> Path:
         """Write ``manifest.json``; the ``image_sizes`` entry of :meth:`write_cameras` is kept

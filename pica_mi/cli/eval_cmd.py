@@ -27,6 +27,10 @@ def add_parser(sub) -> None:
     p.add_argument("--lpips", default="alex", choices=["alex", "vgg", "none"],
                    help="LPIPS network (default alex; left out with a warning when its weights "
                         "are not installed: pica-mi assets lpips)")
+    p.add_argument("--masks-from", default=None, metavar="DIR",
+                   help="score against the masks of this capture (PiCA) or corpus (PVA) "
+                        "instead of the run's own: the true masks of a capture whose masks "
+                        "`pica-mi prepare` estimated")
     p.add_argument("--quiet", action="store_true")
     p.set_defaults(run=run)
 
@@ -57,6 +61,8 @@ def run(args) -> int:
         if getattr(args, option) is not None and option not in spec.eval_options and \
                 option != spec.data_option:
             raise ValueError(f"{flag} is not an option of {spec.display_name} runs")
+    if args.masks_from is not None and spec.use_masks_from is None:
+        raise ValueError(f"--masks-from is not an option of {spec.display_name} runs")
     if spec.check_eval is not None:
         spec.check_eval(args, args.run_dir)
     out = check_output_file(args.out)
@@ -65,6 +71,8 @@ def run(args) -> int:
     pica_mi.set_variant(args.variant)
     method = spec.open_run(args.run_dir, getattr(args, spec.data_option, None),
                            load_weights=True, progress=not args.quiet, args=args)
+    if args.masks_from is not None:
+        spec.use_masks_from(method, args.masks_from)
     grid = out.with_name(f"{out.stem}_{args.split}_grid.png")
     summary, per_image = methods.evaluate(spec, method, args.split, args, args.max_images,
                                           grid_path=grid, progress=not args.quiet,

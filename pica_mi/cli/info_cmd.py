@@ -53,8 +53,11 @@ def _corpus_identities(path) -> list[str]:
 
 
 def _describe(capture, check: bool) -> dict:
+    from pica_mi.capture.prepare import needs_preparing
+
     info = capture.summary()
     info["problems"] = capture.validate(check_images=check)
+    info["lacks"] = needs_preparing(capture)
     return info
 
 
@@ -69,7 +72,14 @@ def _print_text(info: dict) -> None:
     for key in ("images", "masks", "backgrounds", "tracked_meshes", "head_poses", "textures"):
         c = info[key]
         print(f"{key:15s} {c['present']} present, {c['missing']} missing")
+    if "frame_list" in info:  # what only the Multiface layout has
+        print(f"frame list {'yes' if info['frame_list'] else 'no'}, per-camera textures "
+              f"{info['view_textures']['present']}, statistics "
+              f"{', '.join(info['statistics']) or 'none'}, audio "
+              f"{len(info['audio'])} of {len(info['segments'])} segments")
     print(f"manifest  {'yes' if info['manifest'] else 'no'}")
+    for line in info.get("lacks", []):
+        print(f"lacks     {line}")
     if info["problems"]:
         print(f"problems  {len(info['problems'])}:")
         for p in info["problems"][:20]:

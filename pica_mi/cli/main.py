@@ -8,13 +8,14 @@ from __future__ import annotations
 import argparse
 import sys
 
-from pica_mi.cli import (assets_cmd, eval_cmd, fit_cmd, info_cmd, invert_cmd, reenact_cmd,
-                         render_cmd, report_cmd, synth_cmd, track_cmd)
+from pica_mi.cli import (assets_cmd, eval_cmd, fit_cmd, info_cmd, invert_cmd, prepare_cmd,
+                         reenact_cmd, render_cmd, report_cmd, synth_cmd, track_cmd)
 
 COMMANDS = {
     "synth": synth_cmd,
     "track": track_cmd,
     "info": info_cmd,
+    "prepare": prepare_cmd,
     "fit": fit_cmd,
     "eval": eval_cmd,
     "render": render_cmd,

@@ -26,6 +26,16 @@ def add_arguments(parser) -> None:
     parser.add_argument("--heldout-policy", default="random", choices=["random", "spread"],
                         help="random (default) or spread: farthest-point cameras over the rig, "
                              "its extreme views")
+    parser.add_argument("--heldout-cameras-from", default=None, metavar="FILE",
+                        help="a Multiface camera-split-config JSON: train on its 'train' "
+                             "cameras, hold out its other 'test' cameras (or, where 'test' "
+                             "repeats 'train', the capture's other cameras); overrides "
+                             "--heldout-cameras and --heldout-policy")
+    parser.add_argument("--size", type=int, default=None, metavar="PX",
+                        help="read the capture's images at this longer side through ideal "
+                             "pinhole cameras: resized, undistorted (lens distortion "
+                             "removed), cached once (default: as stored; a camera with lens "
+                             "distortion needs it)")
 
 
 def new_config(args) -> PiCAConfig:
@@ -40,7 +50,8 @@ def new_config(args) -> PiCAConfig:
 def create_run(args, out, cfg):
     from pica_mi.pica.run import create_run as create
 
-    return create(args.data, out, cfg, seed=args.seed, heldout_policy=args.heldout_policy)
+    return create(args.data, out, cfg, seed=args.seed, heldout_policy=args.heldout_policy,
+                  camera_split=args.heldout_cameras_from, image_size=args.size)
 
 
 def open_run(run_dir, data_dir=None, load_weights: bool = True, progress: bool = True,
@@ -95,6 +106,17 @@ def example(folder) -> dict:
             "render": ["--orbit", "2", "--formats", "png"], "report": None}
 
 
+def use_masks_from(method, path) -> None:
+    """Score against the masks of the capture ``path`` (read at the run's image size)."""
+    from pica_mi.capture.overlay import MasksFrom
+    from pica_mi.capture.resample import ResampledCapture, open_capture
+
+    capture = method.data.capture
+    size = capture.size if isinstance(capture, ResampledCapture) else None
+    method.data.capture = MasksFrom(capture, open_capture(path, size))
+    method.data._views.clear()
+
+
 SPEC = methods.register(MethodSpec(
     title="PiCA",
     name="pica", help="Pixel Codec Avatars on a multi-view capture", run_file="pica.json",
@@ -103,4 +125,5 @@ SPEC = methods.register(MethodSpec(
     add_arguments=add_arguments, new_config=new_config, create_run=create_run,
     open_run=open_run, trainer_options=trainer_options, eval_items=eval_items,
     predict=predict, render=render, summary=summary,
-    grid_title=lambda method, split, args: f"PiCA, {split}", example=example))
+    grid_title=lambda method, split, args: f"PiCA, {split}", example=example,
+    use_masks_from=use_masks_from))

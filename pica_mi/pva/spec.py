@@ -237,6 +237,21 @@ def example(folder) -> dict:
             "report": ["--views", "1", "--table-views", "1", "--lpips", "none"]}
 
 
+def use_masks_from(method, path) -> None:
+    """Score against the masks of the corpus ``path`` (the same people, cameras and frames)."""
+    from pica_mi.capture import Capture
+    from pica_mi.capture.overlay import MasksFrom
+    from pica_mi.pva.datamanager import read_corpus
+
+    root, names = read_corpus(path)
+    data = method.data
+    missing = [n for n in data.captures if n not in names]
+    if missing:
+        raise ValueError(f"{root}: --masks-from corpus lacks the people {missing[:5]}")
+    data.captures = {n: MasksFrom(cap, Capture.open(root / n)) for n, cap in
+                     data.captures.items()}
+
+
 SPEC = methods.register(MethodSpec(
     title="PVA",
     name="pva", help="Pixel-aligned Volumetric Avatars on a multi-identity corpus (or the "
@@ -247,7 +262,7 @@ SPEC = methods.register(MethodSpec(
     open_run=open_run, trainer_options=trainer_options, eval_items=eval_items,
     predict=predict, render=render, report=report, add_report_arguments=add_report_arguments,
     eval_options=("views", "samples"), check_eval=check_eval,
-    finish_summary=finish_summary, summary=summary,
+    finish_summary=finish_summary, summary=summary, use_masks_from=use_masks_from,
     grid_title=lambda method, split, args: f"{method.cfg.model.upper()}, {split}, "
                                            f"{_views(args)} views",
     example=example))

@@ -550,3 +550,33 @@ def test_report_reuses_evaluations_of_the_same_checkpoint(tiny_runs, tmp_path, m
     with pytest.raises(AssertionError, match="evaluated again"):
         report.pva_report({"pva": tiny_runs["pva"]}, tmp_path / "e", views=(1,),
                           table_views=1, lpips=None, progress=False, reuse=True)
+
+
+def test_a_corpus_in_the_real_layout_is_prepared_person_by_person_and_scored_on_its_masks(
+        tiny_corpus, tiny_runs, tmp_path, capsys):
+    import json
+
+    from pica_mi.capture import Capture
+    from pica_mi.cli.main import main as cli
+    from pica_mi.synth.real_layout import to_real_layout
+
+    real = to_real_layout(tiny_corpus, tmp_path / "real")
+    names = json.loads((real / "corpus.json").read_text())["identities"]
+    assert all(not (real / n / "masks").exists() for n in names)
+    assert cli(["prepare", str(real), "--quiet"]) == 0
+    assert capsys.readouterr().out.count("masks written") == len(names)
+    for n in names:
+        est, tru = Capture.open(real / n), Capture.open(tiny_corpus / n)
+        for s, f in list(tru.frames())[:2]:
+            for c in tru.camera_ids:
+                a, b = est.mask(s, f, c) >= 0.5, tru.mask(s, f, c) >= 0.5
+                assert (a & b).sum() / (a | b).sum() > 0.85
+    run = str(tiny_runs["pva"])
+    common = ["eval", run, "--split", "unseen-identities", "--views", "1", "--lpips", "none",
+              "--max-images", "2", "--quiet"]
+    assert cli(common + ["--out", str(tmp_path / "own.json")]) == 0
+    assert cli(common + ["--out", str(tmp_path / "est.json"), "--masks-from", str(real)]) == 0
+    own = json.loads((tmp_path / "own.json").read_text())["unseen-identities"]
+    est = json.loads((tmp_path / "est.json").read_text())["unseen-identities"]
+    assert own["mse"] == pytest.approx(est["mse"])  # the whole image does not change
+    assert own["mse_face"] != pytest.approx(est["mse_face"], rel=1e-6)
