@@ -10,6 +10,10 @@ the synthetic capture (or corpus) it came from, with its exact masks and plates.
   camera's estimated plate against its true plate, and against the true plate as the camera
   records it (the synthetic stage's per-camera gain and bias, from the manifest): an estimate
   from the frames carries that colour, as a real plate photographed by the camera would.
+* **PVA's own estimate** (``--pva-run RUN``, a corpus): PVA initialises its background model
+  from the mean of the pixels outside the (here estimated) head masks over every training
+  person's frames (``PVADataManager.initial_backgrounds``); its PSNR against the true plates
+  as recorded, beside the per-person plates ``prepare`` wrote.
 * **Fits** (``--run LABEL=METRICS.json``, each written by ``pica-mi eval ... --masks-from
   TRUTH``): each split's PSNR / MSE / SSIM / LPIPS, and the difference of every run from the
   first one named.
@@ -100,6 +104,26 @@ def measure(estimated: Path, truth: Path, every: int = 1) -> dict:
     return out
 
 
+def pva_initial_background(estimated: Path, truth: Path, run: Path) -> dict:
+    from pica_mi.capture import Capture
+    from pica_mi.pva.datamanager import PVADataManager, PVASplits
+
+    splits = PVASplits.load(run / "splits.json")
+    data = PVADataManager(estimated, splits)
+    initial, _ = data.initial_backgrounds(progress=False)
+    tru = Capture.open(truth / splits.train_identities[0])
+    colours = tru.manifest.get("cameras", {})
+    psnrs = []
+    for k, c in enumerate(data.camera_ids):
+        plate = tru.background(c)
+        if c in colours:
+            plate = np.clip(plate * np.asarray(colours[c]["gain"])
+                            + np.asarray(colours[c]["bias"]), 0, 1)
+        psnrs.append(_psnr(initial[k].permute(1, 2, 0).numpy(), plate))
+    return {"whole_as_recorded": _summary(psnrs),
+            "people_pooled": len(splits.train_identities)}
+
+
 def _seen_pixels(capture, cam: str, settings: dict) -> np.ndarray:
     import cv2
 
@@ -141,10 +165,15 @@ def main(argv=None) -> int:
     p.add_argument("--truth", required=True, type=Path)
     p.add_argument("--every", type=int, default=1, help="score every K-th view")
     p.add_argument("--run", action="append", default=[], metavar="LABEL=METRICS.json")
+    p.add_argument("--pva-run", type=Path, default=None,
+                   help="a PVA run fitted on --estimated: score its initial background")
     p.add_argument("--out", required=True, type=Path)
     args = p.parse_args(argv)
     report = {"estimated": str(args.estimated), "truth": str(args.truth), "commit": _commit(),
               **measure(args.estimated, args.truth, args.every), "fits": fits(args.run)}
+    if args.pva_run is not None:
+        report["pva_initial_background_psnr_db"] = pva_initial_background(
+            args.estimated, args.truth, args.pva_run)
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(report, indent=1) + "\n")
     print(json.dumps({k: report[k] for k in ("masks_iou", "plates_psnr_db")}, indent=1))

@@ -42,7 +42,7 @@ for k in true prepared; do
   runs+=(--run "$k=$RECORD.tmp/metrics_$k.json")
 done
 $PY benchmarks/prepared_capture.py --estimated "$OUT/pva_real" --truth "$OUT/pva_corpus" \
-  --every 4 "${runs[@]}" --out "$RECORD.tmp/report.json"
+  --every 4 "${runs[@]}" --pva-run "$OUT/pva_fit_prepared" --out "$RECORD.tmp/report.json"
 $PY - "$RECORD.tmp" "$OUT" "$ITERS" <<'PYEOF'
 import json, os, subprocess, sys
 from pathlib import Path

@@ -65,9 +65,13 @@ def run(args) -> int:
     method = open_run(args.prior, corpus_dir=args.corpus)
     rig = method.data.cameras
     if args.krt:
+        from pica_mi.capture.images import image_size
         from pica_mi.capture.multiface import read_krt
 
-        rig = read_krt(args.krt)
+        # KRT has no image size: each camera's is its image's (not one guessed from the
+        # principal point, which is off by a pixel wherever it is not the image centre)
+        rig = read_krt(args.krt, image_sizes={c: image_size(p) for c, p in
+                                              zip(args.cameras, args.images)})
     unknown = [c for c in args.cameras if c not in rig]
     if unknown:
         raise CaptureError(Path(args.krt) if args.krt else method.data.root,

@@ -45,9 +45,11 @@ def render_run(args, run_dir) -> int:
                              f"{len(args.cameras or [])}")
         rig = d.cameras
         if args.krt:
+            from pica_mi.capture.images import image_size
             from pica_mi.capture.multiface import read_krt
 
-            rig = read_krt(args.krt)
+            rig = read_krt(args.krt, image_sizes={c: image_size(p) for c, p in
+                                                  zip(args.cameras, args.inputs)})
         unknown = [c for c in args.cameras if c not in rig]
         if unknown:
             raise CaptureError(Path(args.krt) if args.krt else d.root, f"unknown camera id(s) "

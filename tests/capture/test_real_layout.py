@@ -320,3 +320,43 @@ def test_eval_scores_a_prepared_capture_s_fit_against_the_true_masks(real, synth
     assert cli(common + ["--out", str(tmp_path / "x.json"), "--masks-from", str(other)]) == 2
     assert "--masks-from: has no segment 'E002_jaw_open'" in capsys.readouterr().err
     assert not (tmp_path / "x.json").exists()
+
+
+def test_refine_keeps_the_inner_silhouette_and_caps_the_ring_by_the_mesh_mask():
+    sil = np.zeros((30, 30), np.float32)
+    sil[10:20, 10:20] = 1.0
+    mask = P.soft_mask(sil, dilate_px=3.0, band_px=2.0)
+    person = np.zeros_like(sil)
+    person[5:25, 5:15] = 0.8  # the person reaches further left than the mesh, not right
+    out = P.refine_mask(mask, sil, person, dilate_px=3.0)
+    assert out[15, 15] == 1.0  # inside the eroded silhouette: kept whatever the segmenter says
+    assert out[15, 8] == pytest.approx(0.8)  # the dilated ring, where the person is
+    assert out[15, 21] == 0.0  # the dilated ring, where the segmenter sees no person
+    assert out[15, 2] == 0.0  # beyond the mesh mask: never, whatever the segmenter says
+    assert np.all(out <= np.maximum(mask, sil >= 0.5))
+
+
+def test_prepare_with_selfie_refinement_writes_masks_near_the_truth(real, synthetic, tmp_path,
+                                                                   capsys):
+    from pica_mi.track.mediapipe_mesh import mediapipe_missing
+
+    if mediapipe_missing():
+        pytest.skip("MediaPipe is not installed")
+    root = _copy(real, tmp_path)
+    assert cli(["prepare", str(root), "--refine", "selfie", "--dilate", "2", "--no-backgrounds",
+                "--quiet"]) == 0
+    assert "refine selfie" in capsys.readouterr().out
+    cap, truth = Capture.open(root), Capture.open(synthetic)
+    ious = [_iou(cap.mask(s, f, c), truth.mask(s, f, c)) for s, f in cap.frames()
+            for c in cap.camera_ids]
+    assert np.mean(ious) > 0.85 and not (root / "backgrounds").exists()
+
+
+def test_statistics_of_the_wrong_vertex_count_are_a_problem_of_info(real, tmp_path):
+    root = _copy(real, tmp_path)
+    (root / "vert_mean.bin").write_bytes((root / "vert_mean.bin").read_bytes()[:-12])
+    problems = Capture.open(root).validate()
+    assert any("vert_mean.bin" in p and "the topology has 502" in p for p in problems), problems
+    (root / "tex_var.txt").write_text("a lot\n")
+    with pytest.raises(CaptureError, match="tex_var.txt: expected one number"):
+        Capture.open(root).statistics()

@@ -112,3 +112,18 @@ def test_the_invert_command_writes_latent_tuned_prior_and_preview(tmp_path, vari
     assert main(["invert", str(prior), "--images", images[0], "--cameras", "999",
                  "--out", str(bad), "--quiet"]) == 2
     assert not bad.exists()
+    # a KRT has no image size: a principal point off the image centre must not change it
+    from pica_mi.capture.camera import Camera
+    from pica_mi.capture.multiface import write_krt
+
+    shifted = []
+    for c in cams:
+        cam = cap.cameras[c]
+        K = cam.K.copy()
+        K[0, 2] += 3.0
+        shifted.append(Camera(c, K, cam.R, cam.t, cam.width, cam.height, cam.dist))
+    write_krt(tmp_path / "KRT", shifted)
+    assert main(["--variant", variant_name, "invert", str(prior), "--images", *images,
+                 "--cameras", *cams, "--krt", str(tmp_path / "KRT"), "--out",
+                 str(tmp_path / "inv_krt"), "--steps", "2", "--pti-steps", "0",
+                 "--ray-grid", "4", "--quiet"]) == 0
