@@ -11,7 +11,8 @@
 # Every run is scored on held-out cameras and expressions against the TRUE masks
 # (`eval --masks-from`). Writes docs/results/real_capture/pica/: report.json
 # (benchmarks/prepared_capture.py: masks' IoU, plates' PSNR, the three fits), metrics_*.json,
-# prepare.json and conditions.json. Fits already in $OUT/fit_* are reused (REFIT=1 refits).
+# prepare.json, conditions.json and runs/ (each fit's run files and float16 final weights, so
+# `pica-mi eval docs/results/real_capture/pica/runs/prepared ...` re-evaluates it). Fits already in $OUT/fit_* are reused (REFIT=1 refits).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 bash scripts/setup.sh
@@ -49,6 +50,12 @@ for k in true prepared raw; do
   runs+=(--run "$k=$RECORD.tmp/metrics_$k.json")
 done
 cp "$OUT/real_prep/prepare.json" "$RECORD.tmp/"
+for k in true prepared raw; do  # the runs, with float16 final weights: re-evaluable
+  mkdir -p "$RECORD.tmp/runs/$k/checkpoints"
+  cp "$OUT/fit_$k"/{pica.json,splits.json,trainer.json} "$RECORD.tmp/runs/$k/"
+  last=$(ls "$OUT/fit_$k"/checkpoints/step_*.pt | sort | tail -n 1)
+  $PY -m pica_mi.train.export "$last" "$RECORD.tmp/runs/$k/checkpoints/$(basename "$last")"
+done
 $PY benchmarks/prepared_capture.py --estimated "$OUT/real_prep" --truth "$OUT/capture" \
   "${runs[@]}" --out "$RECORD.tmp/report.json"
 $PY - "$RECORD.tmp" "$OUT" "$ITERS" <<'PYEOF'
@@ -66,7 +73,7 @@ commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=
     "commit": commit, "cores": os.cpu_count(), "iters": iters, "threads_per_fit": 1,
     "fits_side_by_side": 3, "fits": fits}, indent=1) + "\n")
 PYEOF
-for f in "$RECORD.tmp"/*.json; do  # the record names the repository's folders, not this machine's
+for f in "$RECORD.tmp"/*.json "$RECORD.tmp"/runs/*/*.json; do  # repository paths, not this machine's
   sed -i "s#$(pwd)/##g" "$f"
 done
 rm -rf "$RECORD" && mv "$RECORD.tmp" "$RECORD"

@@ -738,10 +738,7 @@ class MultifaceCapture(Capture):
             if paths[k].is_file():
                 out[k] = _read_scalar(paths[k])
         if paths["vert_mean"].is_file():
-            n = None
-            if self.mesh_topology() is not None:
-                n = self._topology_info[1]
-            out["vert_mean"] = read_bin_vertices(paths["vert_mean"], n)
+            out["vert_mean"] = read_bin_vertices(paths["vert_mean"], self._vertex_count())
         return out
 
     def audio_path(self, segment: str) -> Path:
@@ -762,12 +759,24 @@ class MultifaceCapture(Capture):
     def _parse_head_pose(self, path):
         return read_head_pose(path)
 
+    def _vertex_count(self) -> int | None:
+        """The topology's vertex count; None where there is no topology or its mesh is broken
+        (which :meth:`validate` reports on its own)."""
+        try:
+            return None if self.mesh_topology() is None else self._topology_info[1]
+        except CaptureError:
+            return None
+
     def _extra_problems(self) -> list[str]:
         problems = [f"camera {c!r}: image size unknown (no manifest entry, image or "
                     f"background); estimated {self.cameras[c].width}x{self.cameras[c].height} "
                     f"from the principal point"
                     for c, s in self.size_source.items() if s == "estimated"]
-        if self.mesh_topology() is None and any(
+        try:
+            no_topology = self.mesh_topology() is None
+        except CaptureError:
+            no_topology = False  # a broken topology mesh: the deep check names it
+        if no_topology and any(
                 self.has_file(self.mesh_path(s, f)) for s, f in self.frames()):
             problems.append("tracked meshes: .bin vertices but no .obj, so no topology (faces "
                             "and texture coordinates)")

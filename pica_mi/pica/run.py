@@ -67,9 +67,9 @@ def create_run(capture_dir, run_dir, cfg: PiCAConfig, seed: int = 0,
                                      extra={**splits.extra,
                                             "camera_split": str(camera_split)})
         cfg = dataclasses.replace(cfg, n_heldout_cameras=len(split_cams[1]))
-    _warn_missing(capture)
     torch.manual_seed(seed)
     method = PiCAMethod(capture, splits, cfg)  # reads every training frame: fail before writing
+    _warn_missing(capture)  # once the capture is known to be readable: errors stay one line
     run_dir.mkdir(parents=True, exist_ok=True)
     splits.save(run_dir / "splits.json")
     atomic_write_text(run_dir / RUN_FILE, json.dumps({

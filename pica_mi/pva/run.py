@@ -59,6 +59,13 @@ def create_run(corpus_dir, run_dir, cfg: PVARunConfig, seed: int = 0,
                       conditioning_pool=len(splits.conditioning_cameras))
     torch.manual_seed(seed)
     method = PVAMethod(root, splits, cfg, progress=progress)  # reads the corpus: fail first
+    if first.summary()["masks"]["present"] == 0:
+        import sys
+
+        print(f"pica-mi: warning: {root} has no masks: the background model starts from "
+              "plates or the per-pixel median of the frames, and the head-mask metrics are "
+              f"left out (`pica-mi prepare {root}` estimates masks from the tracked meshes)",
+              file=sys.stderr)
     run_dir.mkdir(parents=True, exist_ok=True)
     splits.save(run_dir / "splits.json")
     atomic_write_text(run_dir / RUN_FILE, json.dumps({

@@ -360,3 +360,26 @@ def test_statistics_of_the_wrong_vertex_count_are_a_problem_of_info(real, tmp_pa
     (root / "tex_var.txt").write_text("a lot\n")
     with pytest.raises(CaptureError, match="tex_var.txt: expected one number"):
         Capture.open(root).statistics()
+
+
+def test_sentence_audio_of_the_real_layout_is_found_per_segment(real, tmp_path):
+    from pica_mi.capture.audio import clip_audio
+
+    root = _copy(real, tmp_path)
+    (root / "audio").mkdir()
+    rate = 16000
+    t = np.arange(rate // 2) / rate
+    samples = (0.3 * np.sin(2 * np.pi * 220 * t) * 32767).astype("<i2")
+    import wave
+
+    with wave.open(str(root / "audio" / "E002_jaw_open.wav"), "wb") as w:
+        w.setnchannels(1)
+        w.setsampwidth(2)
+        w.setframerate(rate)
+        w.writeframes(samples.tobytes())
+    cap = Capture.open(root)
+    assert cap.summary()["audio"] == ["E002_jaw_open"]
+    audio, got_rate = clip_audio(root, "E002_jaw_open")
+    assert got_rate == rate and len(audio) == len(samples)
+    with pytest.raises(CaptureError, match="has no audio file"):
+        clip_audio(root, "E001_neutral")
