@@ -193,6 +193,8 @@ COMMANDS: dict[str, list[tuple[str, list[str], str]]] = {
     ],
     "fit pva": [
         ("no corpus", ["fit", "pva", "--out", "{missing}"], "--corpus"),
+        ("size 3", ["fit", "pva", "--corpus", "{corpus}", "--out", "{missing}", "--size", "3"],
+         "size"),
         ("a capture, not a corpus", ["fit", "pva", "--corpus", "{capture}", "--out",
                                      "{missing}"], "{capture}"),
         ("hidden 0", ["fit", "pva", "--corpus", "{corpus}", "--out", "{missing}",

@@ -18,7 +18,6 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from pica_mi.capture import Capture
 from pica_mi.capture.errors import CaptureError
 from pica_mi.io import atomic_write_text
 
@@ -172,15 +171,20 @@ class Sample:
 class PVADataManager:
     """Images, cameras, head poses and backgrounds of a corpus, and the samples of each split."""
 
-    def __init__(self, corpus_dir, splits: PVASplits):
+    def __init__(self, corpus_dir, splits: PVASplits, image_size: int | None = None):
+        """``image_size``: read every person's capture at that longer image side through
+        ideal pinhole cameras (:class:`pica_mi.capture.resample.ResampledCapture`)."""
+        from pica_mi.capture.resample import open_capture
+
         self.root, names = read_corpus(corpus_dir)
         self.splits = splits
+        self.image_size = image_size
         unknown = [n for n in splits.train_identities + splits.heldout_identities
                    if n not in names]
         if unknown:
             raise CaptureError(self.root / "corpus.json", f"identities {unknown[:5]} of the run "
                                                           "are not in the corpus")
-        self.captures = {n: Capture.open(self.root / n) for n in names}
+        self.captures = {n: open_capture(self.root / n, image_size) for n in names}
         first = self.captures[splits.train_identities[0]]
         self.cameras = first.cameras
         self.camera_ids = sorted(self.cameras)
@@ -311,7 +315,9 @@ class PVADataManager:
 
 def run_corpus(info: dict, corpus_dir, run_file) -> str:
     """The corpus a run reads: ``corpus_dir`` when given (checked against the data the run
-    file ``info`` recorded: ValueError naming what differs), else the one recorded."""
+    file ``info`` recorded, at the image size it records: ValueError naming what differs),
+    else the one recorded."""
+    from pica_mi.capture.resample import open_capture
     from pica_mi.train.runs import check_same_data, data_signature, recorded_data
 
     corpus = str(corpus_dir) if corpus_dir else info.get("corpus")
@@ -320,7 +326,8 @@ def run_corpus(info: dict, corpus_dir, run_file) -> str:
     if corpus_dir:
         def signature(path):
             root, people = read_corpus(path)
-            return data_signature(Capture.open(root / people[0]), people)
+            return data_signature(open_capture(root / people[0], info.get("image_size")),
+                                  people)
 
         root = read_corpus(corpus)[0]
         check_same_data(recorded_data(info, "corpus", root, signature), signature(root),

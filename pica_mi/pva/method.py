@@ -94,12 +94,12 @@ class PVAMethod:
     data manager keeps its images on the CPU and a step moves what it uses there once."""
 
     def __init__(self, corpus_dir, splits, cfg: PVARunConfig, progress: bool = True,
-                 estimate_backgrounds: bool = True):
+                 estimate_backgrounds: bool = True, image_size: int | None = None):
         """``estimate_backgrounds=False`` leaves the initial backgrounds at zero (a checkpoint
-        about to be loaded holds them)."""
+        about to be loaded holds them); ``image_size``: see :class:`PVADataManager`."""
         self.cfg = cfg
         self.device = pica_mi.device()
-        self.data = PVADataManager(corpus_dir, splits)
+        self.data = PVADataManager(corpus_dir, splits, image_size)
         if estimate_backgrounds:
             initial, observed = self.data.initial_backgrounds(progress)
         else:

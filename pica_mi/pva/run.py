@@ -27,17 +27,25 @@ RUN_FILE = "pva.json"
 
 
 def create_run(corpus_dir, run_dir, cfg: PVARunConfig, seed: int = 0,
-               progress: bool = True, splits: PVASplits | None = None) -> PVAMethod:
+               progress: bool = True, splits: PVASplits | None = None,
+               image_size: int | None = None) -> PVAMethod:
     """Choose (or take ``splits``, e.g. another run's, so that runs of different seeds or
     models share their test set) and record the splits and the configuration, and build the
-    method (seeded)."""
-    from pica_mi.capture import Capture
+    method (seeded). ``image_size``: read the corpus at that longer image side, resized and
+    undistorted (:class:`pica_mi.capture.resample.ResampledCapture`), recorded in
+    ``pva.json``."""
+    from pica_mi.capture.resample import open_capture
 
     root, names = read_corpus(corpus_dir)
     run_dir = Path(run_dir)
     if (run_dir / RUN_FILE).exists():
         raise ValueError(f"{run_dir} already holds a PVA run; use --resume or another --out")
-    first = Capture.open(root / names[0])
+    first = open_capture(root / names[0], image_size)
+    lens = [c for c, cam in first.cameras.items() if cam.has_distortion]
+    if lens:
+        raise ValueError(f"{first.root}: camera {lens[0]} has lens distortion (and "
+                         f"{len(lens) - 1} more); fit with --size PX to read the images "
+                         "undistorted")
     if splits is None:
         splits = make_pva_splits(names, first, cfg.n_heldout_identities, cfg.n_heldout_cameras,
                                  cfg.n_heldout_segments, cfg.conditioning_pool, seed)
@@ -58,7 +66,8 @@ def create_run(corpus_dir, run_dir, cfg: PVARunConfig, seed: int = 0,
                       n_heldout_segments=len(splits.heldout_segments),
                       conditioning_pool=len(splits.conditioning_cameras))
     torch.manual_seed(seed)
-    method = PVAMethod(root, splits, cfg, progress=progress)  # reads the corpus: fail first
+    method = PVAMethod(root, splits, cfg, progress=progress,  # reads the corpus: fail first
+                       image_size=image_size)
     if first.summary()["masks"]["present"] == 0:
         import sys
 
@@ -69,7 +78,7 @@ def create_run(corpus_dir, run_dir, cfg: PVARunConfig, seed: int = 0,
     run_dir.mkdir(parents=True, exist_ok=True)
     splits.save(run_dir / "splits.json")
     atomic_write_text(run_dir / RUN_FILE, json.dumps({
-        "method": "pva", "corpus": corpus_path(root), "seed": seed,
+        "method": "pva", "corpus": corpus_path(root), "seed": seed, "image_size": image_size,
         "data": data_signature(first, names), "config": cfg.to_json()}, indent=1))
     return method
 
@@ -90,11 +99,15 @@ def open_run(run_dir, corpus_dir=None, load_weights: bool = True,
         if n_samples < 1:
             raise ValueError(f"samples per ray must be >= 1, got {n_samples}")
         cfg = replace(cfg, volume=replace(cfg.volume, n_samples=int(n_samples)))
+    size = info.get("image_size")
+    if size is not None and (isinstance(size, bool) or not isinstance(size, int)):
+        raise ValueError(f"{run_dir / RUN_FILE}: image_size must be a whole number, got "
+                         f"{size!r}")
     corpus = run_corpus(info, corpus_dir, run_dir / RUN_FILE)
     splits = PVASplits.load(run_dir / "splits.json")
     torch.manual_seed(info.get("seed", 0))
     method = PVAMethod(corpus, splits, cfg, progress=progress,
-                       estimate_backgrounds=not load_weights)
+                       estimate_backgrounds=not load_weights, image_size=size)
     if load_weights:
         load_newest_weights(method, run_dir)
     return method

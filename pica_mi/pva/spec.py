@@ -24,6 +24,10 @@ FIT_OPTIONS = (
 
 
 def add_arguments(parser) -> None:
+    parser.add_argument("--size", type=int, default=None, metavar="PX",
+                        help="read the corpus's images at this longer side through ideal "
+                             "pinhole cameras: resized, undistorted, cached once (default: "
+                             "as stored; a camera with lens distortion needs it)")
     parser.add_argument("--model", default="pva", choices=["pva", "cnerf"],
                         help="pva (default) or the cnerf baseline (NeRF on a global identity "
                              "code)")
@@ -90,7 +94,8 @@ def create_run(args, out, cfg):
         splits = PVASplits.load(src / "splits.json" if src.is_dir() else src)
         if args.train_on_rest:
             splits = splits.training_on_the_rest(read_corpus(args.data)[1])
-    return create(args.data, out, cfg, seed=args.seed, progress=not args.quiet, splits=splits)
+    return create(args.data, out, cfg, seed=args.seed, progress=not args.quiet, splits=splits,
+                  image_size=args.size)
 
 
 def open_run(run_dir, data_dir=None, load_weights: bool = True, progress: bool = True,
@@ -239,8 +244,8 @@ def example(folder) -> dict:
 
 def use_masks_from(method, path) -> None:
     """Score against the masks of the corpus ``path`` (the same people, cameras and frames)."""
-    from pica_mi.capture import Capture
     from pica_mi.capture.overlay import MasksFrom
+    from pica_mi.capture.resample import open_capture
     from pica_mi.pva.datamanager import read_corpus
 
     root, names = read_corpus(path)
@@ -248,7 +253,7 @@ def use_masks_from(method, path) -> None:
     missing = [n for n in data.captures if n not in names]
     if missing:
         raise ValueError(f"{root}: --masks-from corpus lacks the people {missing[:5]}")
-    data.captures = {n: MasksFrom(cap, Capture.open(root / n)) for n, cap in
+    data.captures = {n: MasksFrom(cap, open_capture(root / n, data.image_size)) for n, cap in
                      data.captures.items()}
 
 

@@ -580,3 +580,27 @@ def test_a_corpus_in_the_real_layout_is_prepared_person_by_person_and_scored_on_
     est = json.loads((tmp_path / "est.json").read_text())["unseen-identities"]
     assert own["mse"] == pytest.approx(est["mse"])  # the whole image does not change
     assert own["mse_face"] != pytest.approx(est["mse_face"], rel=1e-6)
+
+
+def test_fit_pva_reads_a_distorted_corpus_at_a_size_and_refuses_it_without(tiny_corpus,
+                                                                          tmp_path, capsys):
+    import json
+
+    from pica_mi.cli.main import main as cli
+    from pica_mi.synth.real_layout import to_real_layout
+
+    real = to_real_layout(tiny_corpus, tmp_path / "real", distortion=[0.05, 0, 0, 0, 0])
+    fit = ["fit", "pva", "--corpus", str(real), "--quiet", "--iters", "2", "--samples", "8",
+           "--ray-grid", "4", "--batch", "1", "--views", "1", "--conditioning-pool", "3",
+           "--heldout-cameras", "2", "--heldout-identities", "1", "--hidden", "8",
+           "--image-every", "0"]
+    assert cli(fit + ["--out", str(tmp_path / "a")]) == 2
+    assert "has lens distortion" in capsys.readouterr().err and not (tmp_path / "a").exists()
+    assert cli(fit + ["--out", str(tmp_path / "b"), "--size", "16"]) == 0
+    info = json.loads((tmp_path / "b" / "pva.json").read_text())
+    assert info["image_size"] == 16 and info["data"]["size"] == [16, 16]
+    assert cli(["eval", str(tmp_path / "b"), "--split", "unseen-identities", "--views", "1",
+                "--lpips", "none", "--max-images", "2", "--out", str(tmp_path / "m.json"),
+                "--masks-from", str(tiny_corpus), "--quiet"]) == 0
+    m = json.loads((tmp_path / "m.json").read_text())["unseen-identities"]
+    assert m["n_images"] == 2 and np.isfinite(m["mse_face"])
