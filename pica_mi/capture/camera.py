@@ -286,6 +286,18 @@ class Camera:
                       max(1, int(round(self.width * f))), max(1, int(round(self.height * f))),
                       self.dist.copy())
 
+    def resized(self, width: int, height: int) -> "Camera":
+        """The camera for the image resampled to ``width`` x ``height`` (each axis scaled on
+        its own, pixel-centre convention: ``cx' = (cx + 0.5) * sx - 0.5``)."""
+        sx, sy = width / self.width, height / self.height
+        K = self.K.copy()
+        K[0] *= sx
+        K[1] *= sy
+        K[0, 2] = (self.cx + 0.5) * sx - 0.5
+        K[1, 2] = (self.cy + 0.5) * sy - 0.5
+        return Camera(self.id, K, self.R.copy(), self.t.copy(), int(width), int(height),
+                      self.dist.copy())
+
     def with_pose(self, R_head: np.ndarray, t_head: np.ndarray | None = None) -> "Camera":
         """This camera expressed in head-local coordinates, for the head pose
         ``x_world = R_head @ x_head + t_head``; then ``x_cam = (R R_h) x_head + (R t_h + t)``.

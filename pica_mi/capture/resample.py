@@ -60,17 +60,6 @@ def warp_maps(source: Camera, target: Camera) -> tuple[np.ndarray, np.ndarray]:
     return su.reshape(h, w).astype(np.float32), sv.reshape(h, w).astype(np.float32)
 
 
-def _box_scaled(camera: Camera, width: int, height: int) -> Camera:
-    """``camera`` for its image area-resized to ``width`` x ``height``."""
-    sx, sy = width / camera.width, height / camera.height
-    K = camera.K.copy()
-    K[0] *= sx
-    K[1] *= sy
-    K[0, 2] = (camera.cx + 0.5) * sx - 0.5
-    K[1, 2] = (camera.cy + 0.5) * sy - 0.5
-    return Camera(camera.id, K, camera.R, camera.t, width, height, camera.dist)
-
-
 def resample(image: np.ndarray, source: Camera, target: Camera, border: str = "replicate"
              ) -> np.ndarray:
     """``image`` (H, W) or (H, W, C) of ``source`` as the pinhole ``target`` sees it (see the
@@ -84,7 +73,7 @@ def resample(image: np.ndarray, source: Camera, target: Camera, border: str = "r
         h = max(1, min(source.height, int(round(source.height * target.fy / source.fy))))
         if (w, h) != source.size:
             arr = cv2.resize(arr, (w, h), interpolation=cv2.INTER_AREA)
-            src = _box_scaled(source, w, h)
+            src = source.resized(w, h)
     mx, my = warp_maps(src, target)
     mode = cv2.BORDER_REPLICATE if border == "replicate" else cv2.BORDER_CONSTANT
     out = cv2.remap(arr, mx, my, cv2.INTER_LINEAR, borderMode=mode, borderValue=0)

@@ -58,12 +58,7 @@ def volume_projection(camera, head_pose, volume: VolumeConfig,
     if camera.has_distortion:
         raise ValueError(f"camera {camera.id}: undistort the conditioning images first")
     w, h = feature_size or (camera.width, camera.height)
-    sx, sy = w / camera.width, h / camera.height
-    K = camera.K.copy()
-    K[0] *= sx
-    K[1] *= sy
-    K[0, 2] = (camera.cx + 0.5) * sx - 0.5
-    K[1, 2] = (camera.cy + 0.5) * sy - 0.5
+    K = camera.resized(w, h).K
     return K @ camera.world_to_camera()[:3] @ volume_to_world(head_pose, volume)
 
 
