@@ -32,8 +32,11 @@ class VolumeIntegrator(mi.ad.integrators.common.ADIntegrator):
     (``u_i`` a hash of pixel, sample and render seed: :mod:`pica_mi.volume.sampling`). With
     ``alpha_i = 1 - exp(-sigma_i delta_i)`` and ``T_i = prod_{j<i} (1 - alpha_j)``:
     ``I_rgb = sum_i T_i alpha_i c_i``, ``I_alpha = 1 - prod_i (1 - alpha_i)``, and the pixel
-    is ``gain * (I_rgb + (1 - I_alpha) I_bg) + bias`` (eq. 11 and the per-camera colour
-    correction of section 3.5). The output is an (H, W, 4) tensor ``[r, g, b, I_alpha]``, or
+    is ``gain I_rgb + I_alpha bias + (1 - I_alpha) I_bg`` (eq. 11 with the per-camera colour
+    correction of section 3.5 applied to the head only: ``I_bg`` is the background as the
+    camera records it, a plate or the mean of its pixels outside the head, already through
+    the camera's colour; ``background_gain``: the older ``gain (I_rgb + (1 - I_alpha) I_bg)
+    + bias``, which puts the camera's colour on it twice). The output is an (H, W, 4) tensor ``[r, g, b, I_alpha]``, or
     (N, 1, 4) when ``pixels`` selects N pixels.
 
     The backward pass keeps no sample alive: it replays the march front to back (the same
@@ -72,6 +75,10 @@ class VolumeIntegrator(mi.ad.integrators.common.ADIntegrator):
      * - gain, bias
        - |tensor|
        - (3,) per-camera colour correction (Default: 1 and 0). (Differentiable)
+     * - background_gain
+       - |bool|
+       - Apply the gain and bias to the background too (Default: false; the runs made before
+         the background was taken as recorded)
      * - pixels
        - |tensor|
        - UInt32 flat pixel indices ``y W + x`` to render (Default: empty, every pixel)
@@ -90,6 +97,7 @@ class VolumeIntegrator(mi.ad.integrators.common.ADIntegrator):
         self.stratified = bool(props.get("stratified", True))
         self.min_transmittance = float(props.get("min_transmittance", 0.0))
         self.depth = bool(props.get("depth", False))
+        self.background_gain = bool(props.get("background_gain", False))
         self.to_volume = mi.Float(np.eye(4, dtype=np.float32).ravel())
         self.background = mi.TensorXf(np.zeros((1, 1, 3), np.float32))
         self.gain = mi.Float(np.ones(3, np.float32))
@@ -207,9 +215,12 @@ class VolumeIntegrator(mi.ad.integrators.common.ADIntegrator):
         return mi.Color3f(*(dr.gather(mi.Float, bg, base + c) for c in range(3)))
 
     def _compose(self, C, A, bg):
+        """(pixel, dpixel/dI_rgb, dpixel/dI_alpha) of the totals ``C``, ``A`` over ``bg``."""
         gain = mi.Color3f(*(dr.gather(mi.Float, self.gain, c) for c in range(3)))
         bias = mi.Color3f(*(dr.gather(mi.Float, self.bias, c) for c in range(3)))
-        return gain * (C + (1.0 - A) * bg) + bias, gain
+        if self.background_gain:
+            return gain * (C + (1.0 - A) * bg) + bias, gain, -gain * bg
+        return gain * C + A * bias + (1.0 - A) * bg, gain, bias - bg
 
     # ---------------------------------------------------------------- Mitsuba interface
     def render(self, scene, sensor=0, seed=0, spp=0, develop=True, evaluate=True):
@@ -222,7 +233,7 @@ class VolumeIntegrator(mi.ad.integrators.common.ADIntegrator):
             idx, shape, o, d, t0, t1, hit, (W, H) = self._rays(sensor)
             out = self._march(idx, o, d, t0, t1, hit, seed_offset(seed), self.depth)
             C, A = out[:2]
-            L, _ = self._compose(C, A, self._background(idx, W, H))
+            L = self._compose(C, A, self._background(idx, W, H))[0]
             # one scatter of 4-vectors: per-channel scatters into one array would each launch
             # a kernel, marching the rays again
             n_ch = 5 if self.depth else 4
@@ -282,11 +293,10 @@ class VolumeIntegrator(mi.ad.integrators.common.ADIntegrator):
 
             with dr.resume_grad():
                 bg = self._background(idx, W, H)
-                L, gain = self._compose(C, A, bg)
+                L, dL_dC, dL_dA = self._compose(C, A, bg)
                 dr.backward_from(dr.sum(dL * L), flags=_NO_GRAD_OK)
-            bg, gain = dr.detach(bg), dr.detach(gain)
-            d_rgb = gain * dL
-            d_alpha = dA - dr.sum(d_rgb * bg)
+            d_rgb = dr.detach(dL_dC) * dL
+            d_alpha = dA + dr.sum(dr.detach(dL_dA) * dL)
             self._replay(idx, o, d, t0, t1, hit, seed_var, C, A, d_rgb, d_alpha)
             dr.eval()
 
@@ -331,7 +341,7 @@ class VolumeIntegrator(mi.ad.integrators.common.ADIntegrator):
 
     def to_string(self):
         return (f"VolumeIntegrator[n_samples={self.n_samples}, stratified={self.stratified}, "
-                f"depth={self.depth}, "
+                f"depth={self.depth}, background_gain={self.background_gain}, "
                 f"field={type(self.field).__name__ if self.field is not None else None}]")
 
 

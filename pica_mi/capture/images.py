@@ -513,3 +513,13 @@ def write_mask(path: str | os.PathLike, mask: np.ndarray, bit_depth: int = 8) ->
     if bit_depth not in (8, 16):
         raise CaptureError(path, f"PNG bit_depth must be 8 or 16, got {bit_depth}")
     return _write_png_quantised(path, m, bit_depth)
+
+
+def srgb_torch(linear):
+    """The sRGB encoding of a torch tensor of LINEAR values in [0, 1] (clamped, as an 8-bit
+    image is), differentiable: what the losses on the metrics' scale take."""
+    import torch
+
+    x = linear.clamp(0.0, 1.0)
+    return torch.where(x <= 0.0031308, 12.92 * x,
+                       1.055 * x.clamp_min(0.0031308) ** (1.0 / 2.4) - 0.055)

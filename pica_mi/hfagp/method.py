@@ -101,7 +101,7 @@ class MonocularMethod:
     def _encode(self, rgb: torch.Tensor) -> torch.Tensor:
         """Colours in the loss's space (``cfg.loss_space``)."""
         if self.cfg.loss_space == "srgb":
-            from pica_mi.prior.method import srgb_torch
+            from pica_mi.capture.images import srgb_torch
 
             return srgb_torch(rgb)
         return rgb

@@ -17,7 +17,7 @@ from typing import Mapping, Sequence
 import numpy as np
 
 from pica_mi.metrics.accumulate import _is_number
-from pica_mi.metrics.stats import match_by_name, paired_bootstrap
+from pica_mi.metrics.stats import clustered_bootstrap, match_by_name, paired_bootstrap
 
 __all__ = ["markdown_table", "paired_comparison", "paired_table", "seed_table"]
 
@@ -64,7 +64,7 @@ def markdown_table(results: Mapping[str, Mapping],
 
 # ---------------------------------------------------------------------------- comparisons
 def paired_comparison(a: Sequence[Mapping], b: Sequence[Mapping], key: str = "mse",
-                      n_boot: int = 2000, seed: int = 0) -> dict | None:
+                      n_boot: int = 2000, seed: int = 0, cluster_of=None) -> dict | None:
     """Run A against run B on the images both evaluated (matched by ``name``).
 
     ``a``, ``b``: per-image records (``name`` and ``key``); images only one run has, or
@@ -72,10 +72,23 @@ def paired_comparison(a: Sequence[Mapping], b: Sequence[Mapping], key: str = "ms
     with ``strict=False``). Returns ``key`` and :func:`~pica_mi.metrics.stats.paired_bootstrap`'s
     ``n``, ``mean_diff`` (mean of A - B), ``diff_ci95``, ``ratio`` (mean A / mean B),
     ``ratio_ci95`` (bootstrap over images, the same resamples for both) and ``a_better``
-    (share of images with A's value below B's); None when fewer than 2 images are shared."""
+    (share of images with A's value below B's); None when fewer than 2 images are shared.
+
+    ``cluster_of(name)``: the unit that varies (the person an image shows); the intervals
+    are then :func:`~pica_mi.metrics.stats.clustered_bootstrap`'s over those units (with
+    ``n_clusters`` and ``clustered_by: "cluster"``), where there are two or more."""
     x = match_by_name(a, b, key, strict=False)
     if len(x) < 2:
         return None
+    if cluster_of is not None:
+        vb = {r["name"]: r.get(key) for r in b}
+        names = [r["name"] for r in a
+                 if r.get(key) is not None and vb.get(r["name"]) is not None]
+        clusters = np.array([str(cluster_of(n)) for n in names])
+        if len(set(clusters)) >= 2:
+            return {"key": key, "clustered_by": "cluster",
+                    **clustered_bootstrap(x[:, 0], x[:, 1], clusters, n_boot=n_boot,
+                                          seed=seed)}
     return {"key": key, **paired_bootstrap(x[:, 0], x[:, 1], n_boot=n_boot, seed=seed)}
 
 

@@ -31,6 +31,7 @@ import torch
 from torch import nn
 
 import pica_mi
+from pica_mi.capture.images import srgb_torch
 from pica_mi.prior.generator import TriplaneGenerator, TriplaneGeneratorConfig
 
 __all__ = ["PriorConfig", "PriorModel", "PriorMethod", "prior_splits", "patch_pixels",
@@ -104,13 +105,6 @@ def patch_pixels(rng: np.random.Generator, width: int, height: int, size: int, s
     ys = y0 + stride * np.arange(size)
     xs = x0 + stride * np.arange(size)
     return (ys[:, None] * width + xs[None, :]).ravel().astype(np.int64)
-
-
-def srgb_torch(linear: torch.Tensor) -> torch.Tensor:
-    """The sRGB encoding of LINEAR values in [0, 1] (clamped), differentiable."""
-    x = linear.clamp(0.0, 1.0)
-    return torch.where(x <= 0.0031308, 12.92 * x,
-                       1.055 * x.clamp_min(0.0031308) ** (1.0 / 2.4) - 0.055)
 
 
 def patch_lpips(lpips, pred: torch.Tensor, gt: torch.Tensor, size: int) -> torch.Tensor:

@@ -13,6 +13,13 @@ from pica_mi.volume.config import GlobalCodeFieldConfig, PixelAlignedFieldConfig
 
 #: the model a run trains: PVA (pixel-aligned features) or the cNeRF baseline (a global code)
 MODELS = ("pva", "cnerf")
+ENCODERS = ("pool", "fc")
+LOSSES = ("srgb", "linear")
+HELDOUT_CAMERAS = ("spread", "off-pool")
+HELDOUT_COLOURS = ("plates", "none")
+#: what a run file written before a setting existed meant by it
+LEGACY = {"loss": "linear", "heldout_cameras": "off-pool", "heldout_colour": "none",
+          "encoder": "pool"}
 
 
 @dataclass(frozen=True)
@@ -23,7 +30,16 @@ class PVARunConfig:
     frame, random conditioning views (their count drawn from ``train_views``; ``concat``
     always uses ``field.n_views``) among the ``conditioning_pool`` cameras nearest the rig's
     frontal axis, and a random target camera; the target image is cut into a
-    ``ray_grid`` x ``ray_grid`` grid with one random ray per cell; L2 photometric loss.
+    ``ray_grid`` x ``ray_grid`` grid with one random ray per cell; L2 photometric loss on
+    ``loss``'s scale: ``srgb`` (the scale of every metric: 8-bit sRGB) or ``linear``.
+
+    ``encoder``: cNeRF's image encoder, ``pool`` (convolutions, global average pooling, a
+    linear layer) or ``fc`` (convolutions, flattened, a linear layer: the paper's);
+    ``heldout_cameras``: ``spread`` (evenly over the rig's yaw range, then the conditioning
+    pool from the rest) or ``off-pool`` (at random outside the pool, the older protocol);
+    ``heldout_colour``: how a camera training never saw gets its gain and bias, ``plates``
+    (from its background plate against the training cameras': :func:`pica_mi.pva.colour.
+    plate_colour`) or ``none`` (gain 1, bias 0).
     """
 
     name: str = "small"
@@ -35,6 +51,10 @@ class PVARunConfig:
                                                        "channels": [16, 32],
                                                        "image_skip": True})
     encoder_channels: tuple = (16, 32, 64)          # cNeRF's image encoder
+    encoder: str = "pool"                           # pool or fc (flatten)
+    loss: str = "srgb"                              # srgb or linear
+    heldout_cameras: str = "spread"                 # spread or off-pool
+    heldout_colour: str = "plates"                  # plates or none
     background_residual_scale: int = 4              # N_bg residual at 1/4 resolution
     batch_size: int = 4
     ray_grid: int = 16
@@ -52,6 +72,12 @@ class PVARunConfig:
         object.__setattr__(self, "train_views", tuple(int(v) for v in self.train_views))
         if self.model not in MODELS:
             raise ValueError(f"PVA model must be one of {MODELS}, got {self.model!r}")
+        for name, value, allowed in (("encoder", self.encoder, ENCODERS),
+                                     ("loss", self.loss, LOSSES),
+                                     ("heldout_cameras", self.heldout_cameras, HELDOUT_CAMERAS),
+                                     ("heldout_colour", self.heldout_colour, HELDOUT_COLOURS)):
+            if value not in allowed:
+                raise ValueError(f"PVA {name} must be one of {allowed}, got {value!r}")
         if self.batch_size < 1 or self.ray_grid < 1:
             raise ValueError("batch_size and ray_grid must be >= 1")
         if self.iters < 1:
@@ -111,11 +137,12 @@ class PVARunConfig:
 
     @classmethod
     def from_json(cls, d: dict) -> PVARunConfig:
-        d = dict(d)
+        d = {**LEGACY, **d}
         d["field"] = PixelAlignedFieldConfig(**d["field"])
         d["cnerf"] = GlobalCodeFieldConfig(**d["cnerf"])
-        d["volume"] = VolumeConfig(**{k: tuple(v) if isinstance(v, list) else v
-                                      for k, v in d["volume"].items()})
+        d["volume"] = VolumeConfig(**{"background_gain": True,
+                                      **{k: tuple(v) if isinstance(v, list) else v
+                                         for k, v in d["volume"].items()}})
         return cls(**d)
 
 

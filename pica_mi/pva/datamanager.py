@@ -125,9 +125,35 @@ def spread_subset(cameras: dict, pool: list[str], n: int) -> list[str]:
     return chosen
 
 
+def camera_yaw(cameras: dict, ids: list[str]) -> dict[str, float]:
+    """Each camera's yaw (degrees) about the rig's vertical, from its frontal axis: the angle
+    of its centre around the world's +Y, 0 for the rig's mean viewing direction."""
+    centres = np.stack([cameras[c].center for c in ids])
+    dirs = centres / np.linalg.norm(centres, axis=1, keepdims=True)
+    axis = dirs.mean(0)
+    front = np.arctan2(axis[0], axis[2])
+    yaw = np.degrees(np.arctan2(dirs[:, 0], dirs[:, 2]) - front)
+    return {c: float((y + 180.0) % 360.0 - 180.0) for c, y in zip(ids, yaw)}
+
+
+def yaw_spread(cameras: dict, ids: list[str], n: int) -> list[str]:
+    """``n`` of ``ids`` evenly over their yaw range: sorted by yaw, the cameras at the
+    quantiles (k + 0.5) / n (each a different camera)."""
+    if n <= 0:
+        return []
+    yaw = camera_yaw(cameras, ids)
+    order = sorted(ids, key=lambda c: (yaw[c], c))
+    picks = [order[min(int((k + 0.5) * len(order) / n), len(order) - 1)] for k in range(n)]
+    return sorted(dict.fromkeys(picks))
+
+
 def make_pva_splits(identities: list[str], capture: Capture, n_heldout_identities: int,
                     n_heldout_cameras: int, n_heldout_segments: int, pool_size: int,
-                    seed: int) -> PVASplits:
+                    seed: int, heldout_cameras: str = "spread") -> PVASplits:
+    """Held-out identities at random (by ``seed``); held-out cameras ``spread`` over the
+    rig's yaw range (:func:`yaw_spread`) with the conditioning pool the most frontal of the
+    rest, or (``off-pool``, the older protocol) the pool first and held-out cameras at random
+    outside it; one held-out non-neutral expression segment."""
     rng = np.random.default_rng([seed, 31])
     if not 0 <= n_heldout_identities < len(identities):
         raise ValueError(f"cannot hold out {n_heldout_identities} of {len(identities)} "
@@ -140,10 +166,16 @@ def make_pva_splits(identities: list[str], capture: Capture, n_heldout_identitie
     if pool_size + n_heldout_cameras > len(cams):
         raise ValueError(f"{len(cams)} cameras cannot give a conditioning pool of {pool_size} "
                          f"and {n_heldout_cameras} held-out cameras")
-    pool = order[:pool_size]
-    rest = [c for c in cams if c not in pool]
-    held_cams = sorted(np.random.default_rng([seed, 32]).choice(
-        rest, n_heldout_cameras, replace=False).tolist()) if n_heldout_cameras else []
+    if heldout_cameras == "spread":
+        held_cams = yaw_spread(capture.cameras, cams, n_heldout_cameras)
+        pool = [c for c in order if c not in held_cams][:pool_size]
+    elif heldout_cameras == "off-pool":
+        pool = order[:pool_size]
+        rest = [c for c in cams if c not in pool]
+        held_cams = sorted(np.random.default_rng([seed, 32]).choice(
+            rest, n_heldout_cameras, replace=False).tolist()) if n_heldout_cameras else []
+    else:
+        raise ValueError(f"held-out cameras '{heldout_cameras}': choose spread or off-pool")
     segs = list(capture.segments)
     eligible = sorted(s for s in segs if "neutral" not in s.lower())
     n_seg = min(n_heldout_segments, len(eligible), max(len(segs) - 1, 0))
@@ -153,7 +185,7 @@ def make_pva_splits(identities: list[str], capture: Capture, n_heldout_identitie
         train_identities=[i for i in identities if i not in held], heldout_identities=held,
         train_cameras=[c for c in cams if c not in held_cams], heldout_cameras=held_cams,
         conditioning_cameras=pool, train_segments=[s for s in segs if s not in held_segs],
-        heldout_segments=held_segs, extra={"seed": seed})
+        heldout_segments=held_segs, extra={"seed": seed, "heldout_cameras": heldout_cameras})
 
 
 @dataclass

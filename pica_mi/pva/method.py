@@ -16,6 +16,7 @@ from dataclasses import dataclass
 from typing import Callable
 
 import pica_mi
+from pica_mi.capture.images import srgb_torch
 from pica_mi.pva.config import PVARunConfig
 from pica_mi.pva.datamanager import PVADataManager, Sample
 from pica_mi.pva.networks import BackgroundModel, ColourCorrection, FeatureExtractor, ImageEncoder
@@ -50,10 +51,11 @@ def _global_code_inputs(model, images, cameras, head_pose, cfg):
 
 
 MODEL_KINDS = {
-    "pva": ModelKind("features", lambda cfg: FeatureExtractor(cfg.feature_config),
+    "pva": ModelKind("features", lambda cfg, size: FeatureExtractor(cfg.feature_config),
                      _pixel_aligned_inputs),
     "cnerf": ModelKind("encoder",
-                       lambda cfg: ImageEncoder(cfg.cnerf.code_size, cfg.encoder_channels),
+                       lambda cfg, size: ImageEncoder(cfg.cnerf.code_size, cfg.encoder_channels,
+                                                      cfg.encoder, size),
                        _global_code_inputs, trains_field_code=False),  # the encoder gives it
 }
 
@@ -70,7 +72,7 @@ class PVAModel(nn.Module):
         self.field = field_kind(cfg.field_kind).params(cfg.field_config)
         if not kind.trains_field_code:
             self.field.code.requires_grad_(False)
-        setattr(self, kind.network, kind.build(cfg))
+        setattr(self, kind.network, kind.build(cfg, tuple(initial_backgrounds.shape[2:])))
         self.background = BackgroundModel(initial_backgrounds, observed,
                                           cfg.background_residual_scale)
         self.colour = ColourCorrection(initial_backgrounds.shape[0])
@@ -113,6 +115,7 @@ class PVAMethod:
         self.renderer = VolumeRenderer(self._make_field, cfg.volume, cam0)
         self.samples_per_step = cfg.batch_size * cfg.ray_grid ** 2
         self._depth_renderers: dict = {}
+        self.heldout_colour: dict = {"method": "none", "why": "not calibrated"}
 
     def depth_renderer(self, camera) -> VolumeRenderer:
         """A renderer with the depth channel, for ``camera``'s image size."""
@@ -152,6 +155,47 @@ class PVAMethod:
         return renderer.render(target_camera, head_pose, diff, const, background=bg,
                                gain=gain, bias=bias, pixels=pixels, seed=seed, slot=slot)
 
+    @torch.no_grad()
+    def calibrate_heldout_colour(self) -> dict:
+        """Give every camera training never saw the gain and bias its background plate tells
+        (:func:`pica_mi.pva.colour.plate_colour`), when ``cfg.heldout_colour`` is ``plates``
+        and the corpus has plates as recorded; returns what was done, for the metrics
+        (``method``, per camera ``gain`` and ``bias``, and for a synthetic corpus the
+        estimates' :func:`~pica_mi.pva.colour.response_error` against the truth, and that of
+        gain 1, bias 0)."""
+        from pica_mi.pva.colour import (plate_colour, plates_as_recorded, response_error,
+                                        true_relative_colour)
+
+        d, sp = self.data, self.data.splits
+        unseen = [c for c in d.camera_ids if c not in sp.train_cameras]
+        if self.cfg.heldout_colour != "plates" or not unseen:
+            return {"method": "none" if unseen else "all cameras trained"}
+        capture = d.captures[sp.train_identities[0]]
+        if not plates_as_recorded(capture):
+            return {"method": "none", "why": "the corpus's plates are not as recorded (a "
+                                             "synthetic corpus from before plates: observed)"}
+        plates = {c: capture.background(c) for c in d.camera_ids}
+        colour = self.model.colour
+        trained = {c: tuple(t.cpu().numpy() for t in colour(d.camera_index[c]))
+                   for c in sp.train_cameras}
+        try:
+            estimates = plate_colour(plates, trained, unseen)
+        except ValueError as exc:
+            return {"method": "none", "why": str(exc)}
+        for c, (gain, bias) in estimates.items():
+            colour.set_estimate(d.camera_index[c], gain, bias)
+        out = {"method": "plates", "cameras": {
+            c: {"gain": [round(float(v), 4) for v in g], "bias": [round(float(v), 4) for v in b]}
+            for c, (g, b) in estimates.items()}}
+        truth = true_relative_colour(capture, d.camera_ids[0])
+        if truth is not None:
+            out["response_error"] = round(float(np.mean(
+                [response_error(*estimates[c], *truth[c]) for c in unseen])), 5)
+            out["response_error_of_gain_1"] = round(float(np.mean(
+                [response_error(np.ones(3), np.zeros(3), *truth[c]) for c in unseen])), 5)
+        self.heldout_colour = out
+        return out
+
     # ------------------------------------------------------------------ training
     def training_step(self, step: int, rng: np.random.Generator) -> dict:
         cfg, d = self.cfg, self.data
@@ -168,11 +212,14 @@ class PVAMethod:
                               seed=seeds[b], slot=slot, camera_index=d.camera_index[s.target])
             gt = d.image(s.identity, s.segment, s.frame, s.target).reshape(-1, 3)[
                 torch.from_numpy(pixels[b].astype(np.int64))].to(self.device)
-            err = (out[:, 0, :3] - gt).pow(2).mean()
+            pred = out[:, 0, :3]
+            if cfg.loss == "srgb":
+                pred, gt = srgb_torch(pred), srgb_torch(gt)
+            err = (pred - gt).pow(2).mean()
             loss = loss + err / len(mine)
             sq += float(err.detach()) / len(mine)
         return {"loss": loss, "l2": loss.detach() if torch.is_tensor(loss) else loss,
-                "psnr_linear": float(-10 * np.log10(max(sq, 1e-12)))}
+                f"psnr_{cfg.loss}": float(-10 * np.log10(max(sq, 1e-12)))}
 
     # ------------------------------------------------------------------ prediction
     @torch.no_grad()

@@ -93,19 +93,36 @@ class FeatureExtractor(nn.Module):
 
 
 class ImageEncoder(nn.Module):
-    """cNeRF's encoder: (n, 3, H, W) views of one person -> (K,) code (mean over views)."""
+    """cNeRF's encoder: (n, 3, H, W) views of one person -> (K,) code (mean over views).
 
-    def __init__(self, code_size: int, channels: tuple = (16, 32, 64)):
+    Stride-2 convolutions of ``channels``, then ``kind`` ``pool`` (global average pooling and
+    a linear layer: the code cannot say where in the image a feature was) or ``fc`` (the
+    feature map flattened into a linear layer, as the paper's encoder; needs ``image_size``
+    (H, W))."""
+
+    def __init__(self, code_size: int, channels: tuple = (16, 32, 64), kind: str = "pool",
+                 image_size: tuple | None = None):
         super().__init__()
+        if kind not in ("pool", "fc"):
+            raise ValueError(f"cNeRF encoder must be pool or fc, got {kind!r}")
         layers, a = [], 3
         for b in channels:
             layers += [nn.Conv2d(a, b, 4, 2, 1), nn.LeakyReLU(0.2)]
             a = b
         self.conv = nn.Sequential(*layers)
+        self.kind = kind
+        if kind == "fc":
+            if image_size is None:
+                raise ValueError("the fc encoder needs the image size")
+            h, w = image_size
+            for _ in channels:
+                h, w = h // 2, w // 2
+            a = a * h * w
         self.fc = nn.Linear(a, code_size)
 
     def forward(self, images: torch.Tensor) -> torch.Tensor:
-        h = self.conv(image_input(images)).mean((2, 3))
+        h = self.conv(image_input(images))
+        h = h.flatten(1) if self.kind == "fc" else h.mean((2, 3))
         return self.fc(h).mean(0)
 
 
@@ -134,14 +151,24 @@ class BackgroundModel(nn.Module):
 
 
 class ColourCorrection(nn.Module):
-    """Gain and bias (3,) per camera; camera 0 is the fixed reference."""
+    """Gain and bias (3,) per camera; camera 0 is the fixed reference. :meth:`set_estimate`
+    gives a camera training never saw a response estimated elsewhere (its plate:
+    :mod:`pica_mi.pva.colour`); estimates are not part of the weights."""
 
     def __init__(self, n_cameras: int):
         super().__init__()
         self.log_gain = nn.Parameter(torch.zeros(max(n_cameras - 1, 0), 3))
         self.bias_ = nn.Parameter(torch.zeros(max(n_cameras - 1, 0), 3))
+        self.estimates: dict[int, tuple[torch.Tensor, torch.Tensor]] = {}
+
+    def set_estimate(self, camera_index: int, gain, bias) -> None:
+        dev = self.log_gain.device
+        self.estimates[camera_index] = (torch.as_tensor(gain, dtype=torch.float32, device=dev),
+                                        torch.as_tensor(bias, dtype=torch.float32, device=dev))
 
     def forward(self, camera_index: int) -> tuple[torch.Tensor, torch.Tensor]:
+        if camera_index in self.estimates:
+            return self.estimates[camera_index]
         if camera_index == 0:
             return (torch.ones(3, device=self.log_gain.device),
                     torch.zeros(3, device=self.log_gain.device))

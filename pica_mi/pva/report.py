@@ -76,46 +76,143 @@ def network(method) -> str:
 
 
 def cnerf_references(meta: dict) -> dict:
-    """label -> the label of the cNeRF run its ``MSE / cNeRF`` is taken against: the first
-    cNeRF trained on the same people of the same corpus (``meta[label]["corpus"]`` and
-    ``["trained_on"]``, a list of identities) with the same radiance-network settings
-    (``["frequencies"]``, ``["hidden"]``, ``["samples_per_ray"]``, where recorded), else the
-    first on the same people, else the first cNeRF of the report; runs are left out when the
-    report has no cNeRF."""
+    """label -> the label of the cNeRF run its ``MSE / cNeRF`` is taken against: the cNeRF
+    trained on the same people of the same corpus (``meta[label]["corpus"]`` and
+    ``["trained_on"]``, a list of identities) with the same training seed and checkpoint step
+    and the same radiance-network settings (``["frequencies"]``, ``["hidden"]``,
+    ``["samples_per_ray"]``); failing that the first of the same people, seed and step,
+    then of the same people; runs are left out when the report has no cNeRF trained on
+    their people."""
     cnerfs = [lab for lab, m in meta.items() if m["model"] == "cnerf"]
-    if not cnerfs:
-        return {}
 
     def people(lab):
         return meta[lab].get("corpus"), tuple(sorted(meta[lab].get("trained_on") or ()))
 
+    def seed_step(lab):
+        return people(lab), meta[lab].get("seed"), meta[lab].get("checkpoint_step")
+
     def settings(lab):
         m = meta[lab]
-        return people(lab), m.get("frequencies"), tuple(m.get("hidden") or ()), \
+        return seed_step(lab), m.get("frequencies"), tuple(m.get("hidden") or ()), \
             m.get("samples_per_ray")
 
-    return {lab: next((c for c in cnerfs if settings(c) == settings(lab)),
-                      next((c for c in cnerfs if people(c) == people(lab)), cnerfs[0]))
-            for lab in meta}
+    out = {}
+    for lab in meta:
+        for match in (settings, seed_step, people):
+            ref = next((c for c in cnerfs if match(c) == match(lab)), None)
+            if ref is not None:
+                out[lab] = ref
+                break
+    return out
 
 
-#: what a run's setting is, for grouping runs that differ only in their training seed
-SETTING_KEYS = ("method", "model", "corpus", "trained_on", "network", "frequencies", "hidden",
-                "samples_per_ray", "trained_samples_per_ray", "checkpoint_step")
+def setting_key(m: dict) -> str:
+    """What a run's setting is, for grouping runs that differ only in their training seed:
+    its whole configuration (``m["setting"]``: every network, loss, split and schedule
+    choice), corpus, people trained on, checkpoint step and samples per ray."""
+    return json.dumps([m.get(k) for k in ("setting", "method", "corpus", "trained_on",
+                                          "checkpoint_step", "samples_per_ray")],
+                      sort_keys=True, default=str)
 
 
-def seed_groups(meta: dict) -> list[list[str]]:
-    """Labels of runs with the same setting (:data:`SETTING_KEYS`) and different recorded
-    ``seed``, in report order; only groups of two or more seeds."""
+def seed_groups(meta: dict, min_seeds: int = 2) -> list[list[str]]:
+    """Labels of runs with the same setting (:func:`setting_key`) and different recorded
+    ``seed``, in report order; only groups of ``min_seeds`` or more seeds."""
     groups: dict = {}
     for label, m in meta.items():
         if m.get("seed") is None:
             continue
-        key = json.dumps([m.get(k) for k in SETTING_KEYS], sort_keys=True, default=str)
-        group = groups.setdefault(key, [])
+        group = groups.setdefault(setting_key(m), [])
         if all(meta[other]["seed"] != m["seed"] for other in group):
             group.append(label)
-    return [g for g in groups.values() if len(g) >= 2]
+    return [g for g in groups.values() if len(g) >= min_seeds]
+
+
+def person_of(name: str) -> str:
+    """The person an image record (``identity/segment/frame/camera``) shows."""
+    return name.split("/")[0]
+
+
+def _seed_mean(runs: list[str], images: dict, n: int, key: str) -> list[dict]:
+    """Per-image records whose ``key`` is the mean over ``runs`` (one per seed) of the images
+    all of them rendered."""
+    common = None
+    values: dict = {}
+    for lab in runs:
+        recs = {r["name"]: r.get(key) for r in images[lab][n] if r.get(key) is not None}
+        common = set(recs) if common is None else common & set(recs)
+        for name, v in recs.items():
+            values.setdefault(name, []).append(v)
+    return [{"name": name, key: float(np.mean(values[name]))}
+            for name in sorted(common or ())]
+
+
+def person_level(a_runs: list[str], b_runs: list[str], images: dict, n: int,
+                 key: str = "mse") -> dict | None:
+    """A's runs against B's (each a set of seeds) on the images all of them rendered at
+    ``n`` views: each image's ``key`` averaged over each side's seeds, then A against B with
+    intervals from a bootstrap over the people (:func:`~pica_mi.metrics.stats.
+    clustered_bootstrap`) and a paired t-test over the people's mean differences
+    (``p_people``); None with fewer than 2 people."""
+    from scipy import stats
+
+    a, b = _seed_mean(a_runs, images, n, key), _seed_mean(b_runs, images, n, key)
+    c = paired_comparison(a, b, key, cluster_of=person_of)
+    if c is None or c.get("n_clusters", 0) < 2:
+        return None
+    vb = {r["name"]: r[key] for r in b}
+    per_person: dict = {}
+    for r in a:
+        if r["name"] in vb:
+            per_person.setdefault(person_of(r["name"]), []).append(r[key] - vb[r["name"]])
+    diffs = [float(np.mean(v)) for v in per_person.values()]
+    p = float(stats.ttest_1samp(diffs, 0.0).pvalue) if len(diffs) >= 2 and np.std(diffs) > 0 \
+        else None
+    return {**c, "a_runs": list(a_runs), "b_runs": list(b_runs), "views": n,
+            "people": len(diffs), "a_better_people": int(sum(d < 0 for d in diffs)),
+            "p_people": p}
+
+
+def against_best_cnerf(meta: dict, table: dict, images: dict, n: int) -> dict | None:
+    """Each PVA setting (its seeds together) against the best cNeRF setting of the report:
+    the cNeRF setting (:func:`setting_key`) with the lowest MSE averaged over its seeds at
+    ``n`` views, trained on the same people. Returns ``best`` (its runs, mean MSE, SSIM,
+    LPIPS), ``cnerf_settings`` (every cNeRF setting: runs and means: the tuning table) and
+    ``rows``: per PVA setting its runs, seeds, mean MSE / SSIM / LPIPS, the ratio of its
+    seed-mean MSE to the best cNeRF's with the person-level interval (:func:`person_level`)."""
+    def groups(model):
+        out: dict = {}
+        for lab, m in meta.items():
+            if m["model"] == model and lab in table:
+                out.setdefault(setting_key(m), []).append(lab)
+        return list(out.values())
+
+    def means(runs):
+        row = {"runs": runs, "seeds": [meta[r].get("seed") for r in runs]}
+        for k in ("mse", "psnr", "ssim", "lpips"):
+            vals = [table[r].get(k) for r in runs if table[r].get(k) is not None]
+            row[k] = float(np.mean(vals)) if vals else None
+        return row
+
+    cnerfs = [means(g) for g in groups("cnerf")]
+    if not cnerfs:
+        return None
+    rows = []
+    for g in groups("pva"):
+        people = tuple(sorted(meta[g[0]].get("trained_on") or ()))
+        same = [c for c in cnerfs
+                if tuple(sorted(meta[c["runs"][0]].get("trained_on") or ())) == people]
+        if not same:
+            continue
+        best = min(same, key=lambda c: c["mse"])
+        row = {**means(g), "cnerf": best["runs"],
+               "mse_vs_best_cnerf": means(g)["mse"] / best["mse"]}
+        pl = person_level(g, best["runs"], images, n)
+        if pl is not None:
+            row["person_level"] = pl
+        rows.append(row)
+    best = min(cnerfs, key=lambda c: c["mse"])
+    return {"views": n, "best": best, "cnerf_settings": cnerfs, "rows": rows}
 
 
 def seed_comparisons(meta: dict, images: dict, key: str = "mse") -> list[dict]:
@@ -147,7 +244,10 @@ def seed_comparisons(meta: dict, images: dict, key: str = "mse") -> list[dict]:
                     ratios.append(ratio_of_means(x[:, 0], x[:, 1]))
                 if len(diffs) < len(pairs):
                     continue
+                person = person_level([la for la, _ in pairs], [lb for _, lb in pairs],
+                                      images, n, key)
                 out.append({
+                    "person_level": person,
                     "a": ga[0], "b": gb[0], "a_runs": [la for la, _ in pairs],
                     "b_runs": [lb for _, lb in pairs], "views": n, "key": key,
                     "seeds": [meta[la]["seed"] for la, _ in pairs],
@@ -156,6 +256,43 @@ def seed_comparisons(meta: dict, images: dict, key: str = "mse") -> list[dict]:
                     "ratio": float(np.mean(ratios)), "ratio_ci95": t_interval(ratios),
                     "a_better_seeds": int((np.array(diffs) < 0).sum())})
     return out
+
+
+def person_spread(method) -> dict | None:
+    """How far apart the test set's people are in image space: over every two unseen people,
+    the MSE (0-255 sRGB) between their images of the same frame index, segment and held-out
+    camera (``mse``; ``mse_face``: over the union of their head masks, where the corpus has
+    masks), averaged over the pairs (``pairs``; ``images`` image pairs). A global code can
+    only place a person among the people it was trained on; the larger this spread against
+    the methods' errors, the more a method must take from the input images."""
+    from pica_mi.metrics.image_metrics import mse_255
+
+    d, sp = method.data, method.data.splits
+    people = sp.heldout_identities
+    if len(people) < 2 or not sp.heldout_cameras:
+        return None
+    segs = sp.train_segments + sp.heldout_segments
+    whole, face, pairs = [], [], 0
+    for i, a in enumerate(people):
+        for b in people[i + 1:]:
+            pairs += 1
+            fa, fb = d.frames(a, segs), d.frames(b, segs)
+            for (sa, ra), (sb, rb) in zip(fa, fb):
+                if sa != sb:
+                    continue
+                for cam in sp.heldout_cameras:
+                    ia = d.image(a, sa, ra, cam).numpy()
+                    ib = d.image(b, sb, rb, cam).numpy()
+                    whole.append(mse_255(ia, ib))
+                    ma, mb = d.mask(a, sa, ra, cam), d.mask(b, sb, rb, cam)
+                    if ma is not None and mb is not None:
+                        union = np.maximum(np.asarray(ma, np.float32), np.asarray(mb, np.float32))
+                        if (union > 0.5).any():
+                            face.append(mse_255(ia, ib, union))
+    if not whole:
+        return None
+    return {"mse": float(np.mean(whole)), "mse_face": float(np.mean(face)) if face else None,
+            "pairs": pairs, "images": len(whole)}
 
 
 def _evaluation(method, run_dir, n_views: int, max_images, lpips, grid, progress: bool,
@@ -203,11 +340,13 @@ def pva_report(runs: dict, out, views=(1, 2, 3, 4), table_views: int = 2,
     """``runs``: label -> run folder; ``n_samples`` (one count, or label -> count) renders
     runs with that many samples per ray instead of their training n_s. Returns (and writes)
     the report's data."""
+    from pica_mi.pva.datamanager import camera_yaw
     from pica_mi.pva.run import open_run, read_run_info
 
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     table, ablation, meta, images = {}, {}, {}, {}
+    spread = None
     for label, run_dir in runs.items():
         info, trained_cfg = read_run_info(run_dir)
         trained_samples = trained_cfg.volume.n_samples
@@ -233,7 +372,19 @@ def pva_report(runs: dict, out, views=(1, 2, 3, 4), table_views: int = 2,
                        "samples_per_ray": cfg.volume.n_samples,
                        "trained_samples_per_ray": trained_samples,
                        "checkpoint_step": getattr(method, "checkpoint_step", None),
-                       "seed": info.get("seed"), **training_summary(run_dir)}
+                       "seed": info.get("seed"),
+                       "setting": json.dumps(trained_cfg.to_json(), sort_keys=True,
+                                             default=str),
+                       "conditioning_cameras": method.data.eval_conditioning(table_views),
+                       "test_cameras": list(method.data.splits.heldout_cameras),
+                       "camera_yaw_deg": {c: round(y, 1) for c, y in camera_yaw(
+                           method.data.cameras, method.data.camera_ids).items()},
+                       "heldout_colour": method.heldout_colour,
+                       "loss": cfg.loss, "encoder": cfg.encoder if cfg.model == "cnerf"
+                       else None, "code_size": cfg.cnerf.code_size if cfg.model == "cnerf"
+                       else None, "lr": cfg.lr, **training_summary(run_dir)}
+        if spread is None:
+            spread = person_spread(method)
         ablation[label], images[label] = {}, {}
         for n in counts:
             grid = out / f"{label}_{n}views_grid.png" if n == table_views else None
@@ -257,13 +408,16 @@ def pva_report(runs: dict, out, views=(1, 2, 3, 4), table_views: int = 2,
         for lb in labels[i + 1:]:
             for n in sorted(set(images[la]) & set(images[lb])):
                 for key in ("mse", "mse_face"):
-                    c = paired_comparison(images[la][n], images[lb][n], key)
+                    c = paired_comparison(images[la][n], images[lb][n], key,
+                                          cluster_of=person_of)
                     if c is not None:
                         paired.append({"a": la, "b": lb, "views": n, **c})
     data = {"split": "unseen-identities", "table_views": table_views, "runs": meta,
+            "person_spread": spread,
             "table": table, "views": {lab: {str(k): v for k, v in a.items()}
                                       for lab, a in ablation.items()},
             "paired": paired, "seeds": seed_comparisons(meta, images),
+            "against_best_cnerf": against_best_cnerf(meta, table, images, table_views),
             "per_image": {lab: {str(n): [{k: r.get(k) for k in ("name", "mse", "mse_face")}
                                          for r in recs] for n, recs in per.items()}
                           for lab, per in images.items()}}
@@ -317,6 +471,46 @@ def _markdown(data: dict) -> str:
                      f"{_fmt(row['ssim'], 4)} | {_fmt(row.get('lpips'), 4)} | {ratio} | "
                      f"{_fmt(row.get('mse_face'))} | {_fmt(row.get('mse_face_vs_cnerf'), 3)} | "
                      f"{row['n_images']} | {people} | {m.get('network', '-')} | {train} |")
+    best = data.get("against_best_cnerf")
+    if best and best.get("rows"):
+        lines += ["", "## Against the best cNeRF", "",
+                  "Each setting's seeds together against the cNeRF setting with the lowest "
+                  "mean MSE (the tuning table below): the ratio of the seed-mean MSEs, and "
+                  "its 95% interval from a bootstrap over the unseen people (each image's "
+                  "MSE averaged over the seeds first; the people are what varies).", "",
+                  "| setting | runs | MSE | SSIM | LPIPS | best cNeRF | MSE / best cNeRF "
+                  "| 95% interval (people) | people lower |", "|---|---|---|---|---|---|---|---|---|"]
+        for row in best["rows"]:
+            pl = row.get("person_level") or {}
+            ci = pl.get("ratio_ci95")
+            lines.append(
+                f"| {meta[row['runs'][0]]['method']} | {', '.join(f'`{r}`' for r in row['runs'])} "
+                f"| {_fmt(row['mse'])} | {_fmt(row['ssim'], 4)} | {_fmt(row.get('lpips'), 4)} "
+                f"| {', '.join(f'`{r}`' for r in row['cnerf'])} | "
+                f"{_fmt(row['mse_vs_best_cnerf'], 3)} | "
+                f"{'-' if not ci else f'[{ci[0]:.3f}, {ci[1]:.3f}]'} | "
+                f"{pl.get('a_better_people', '-')} of {pl.get('people', '-')} |")
+        lines += ["", "cNeRF settings tried (mean over their seeds):", "",
+                  "| runs | code | encoder | lr | loss | MSE | SSIM | LPIPS |",
+                  "|---|---|---|---|---|---|---|---|"]
+        for c in sorted(best["cnerf_settings"], key=lambda c: c["mse"]):
+            m = meta[c["runs"][0]]
+            lines.append(f"| {', '.join(f'`{r}`' for r in c['runs'])} | {m.get('code_size')} | "
+                         f"{m.get('encoder')} | {m.get('lr')} | {m.get('loss')} | "
+                         f"{_fmt(c['mse'])} | {_fmt(c['ssim'], 4)} | {_fmt(c.get('lpips'), 4)} |")
+    spread = data.get("person_spread")
+    if spread:
+        lines += ["", f"**How far apart the unseen people are**: MSE {_fmt(spread['mse'])} "
+                      f"between two of them at the same camera and frame (face "
+                      f"{_fmt(spread.get('mse_face'))}), over {spread['pairs']} pairs."]
+    first_meta = next(iter(meta.values()), {})
+    if first_meta.get("test_cameras"):
+        yaw = first_meta.get("camera_yaw_deg", {})
+        lines += ["", "Conditioning views: " + ", ".join(
+            f"{c} ({yaw.get(c, float('nan')):+.0f} deg)"
+            for c in first_meta.get("conditioning_cameras", [])) + "; test cameras: " +
+            ", ".join(f"{c} ({yaw.get(c, float('nan')):+.0f} deg)"
+                      for c in first_meta["test_cameras"]) + " (yaw from the rig's front)."]
     regions = {label: row for label, row in table.items() if "mse_silhouette" in row}
     if regions:
         lines += ["", "## Where the error is", "",
@@ -340,7 +534,8 @@ def _markdown(data: dict) -> str:
         lines += ["", "## Paired comparison (same images)", "",
                   "A against B on the images both rendered: the mean of A's MSE minus B's and "
                   "the ratio of their mean MSEs, each with a bootstrap 95% interval over the "
-                  "images, and the share of images on which A's MSE is lower.", ""]
+                  "people (all of a person's images drawn together), and the share of images "
+                  "on which A's MSE is lower.", ""]
         lines += paired_table(paired, "MSE").rstrip("\n").split("\n")
     seeds = [c for c in data.get("seeds", []) if c["key"] == "mse"]
     if seeds:
@@ -351,6 +546,20 @@ def _markdown(data: dict) -> str:
                   "noise), the mean of the per-seed MSE ratios likewise, and the seeds on "
                   "which A is lower.", ""]
         lines += seed_table(seeds).rstrip("\n").split("\n")
+        person = [c for c in seeds if c.get("person_level")]
+        if person:
+            lines += ["", "The same pairs person by person: each image's MSE averaged over "
+                      "the seeds, A / B with a bootstrap 95% interval over the people, and a "
+                      "paired t-test over the people's mean differences.", "",
+                      "| A | B | views | seeds | A / B | 95% interval (people) | people A lower "
+                      "| p (people) |", "|---|---|---|---|---|---|---|---|"]
+            for c in person:
+                pl = c["person_level"]
+                lo, hi = pl["ratio_ci95"]
+                p = "-" if pl.get("p_people") is None else f"{pl['p_people']:.3g}"
+                lines.append(f"| `{c['a']}` | `{c['b']}` | {c['views']} | {len(c['seeds'])} | "
+                             f"{pl['ratio']:.3f} | [{lo:.3f}, {hi:.3f}] | "
+                             f"{pl['a_better_people']} of {pl['people']} | {p} |")
     return "\n".join(lines) + "\n"
 
 

@@ -48,7 +48,8 @@ def create_run(corpus_dir, run_dir, cfg: PVARunConfig, seed: int = 0,
                          "undistorted")
     if splits is None:
         splits = make_pva_splits(names, first, cfg.n_heldout_identities, cfg.n_heldout_cameras,
-                                 cfg.n_heldout_segments, cfg.conditioning_pool, seed)
+                                 cfg.n_heldout_segments, cfg.conditioning_pool, seed,
+                                 cfg.heldout_cameras)
     else:
         if not splits.conditioning_cameras:
             # a prior's splits (pica-mi fit prior) have no conditioning pool: the most
@@ -110,6 +111,7 @@ def open_run(run_dir, corpus_dir=None, load_weights: bool = True,
                        estimate_backgrounds=not load_weights, image_size=size)
     if load_weights:
         load_newest_weights(method, run_dir)
+        method.calibrate_heldout_colour()
     return method
 
 

@@ -20,6 +20,21 @@ FIT_OPTIONS = (
                  "conditioning view counts drawn per training sample (default 1 2 3 4; concat "
                  "uses the field's fixed count)", nargs="+"),
     ConfigOption("--samples", "volume.n_samples", "samples per ray n_s"),
+    ConfigOption("--code-size", "cnerf.code_size",
+                 "cNeRF's global code size (default 64, the paper's)"),
+    ConfigOption("--encoder", "encoder",
+                 "cNeRF's image encoder: pool (global average pooling) or fc (flattened, the "
+                 "paper's; default pool)", choices=("pool", "fc")),
+    ConfigOption("--loss", "loss",
+                 "the photometric L2's scale: srgb (the metrics' 8-bit sRGB; default) or "
+                 "linear", choices=("srgb", "linear")),
+    ConfigOption("--heldout-camera-choice", "heldout_cameras",
+                 "spread (held-out cameras evenly over the rig's yaw range, the pool from the "
+                 "rest; default) or off-pool (at random outside the frontal pool)",
+                 choices=("spread", "off-pool")),
+    ConfigOption("--heldout-colour", "heldout_colour",
+                 "gain and bias of cameras never trained on: plates (from their background "
+                 "plates; default) or none (1 and 0)", choices=("plates", "none")),
 )
 
 
@@ -153,14 +168,15 @@ def predict(method, sample) -> dict:
 
 
 def finish_summary(summary: dict, method, args) -> dict:
-    return {**summary, "views": _views(args), "samples_per_ray": method.cfg.volume.n_samples}
+    return {**summary, "views": _views(args), "samples_per_ray": method.cfg.volume.n_samples,
+            "heldout_colour": method.heldout_colour}
 
 
 def summary(cfg: PVARunConfig, final: dict) -> str:
     kind = cfg.field.aggregation if cfg.model == "pva" else "global code"
     return (f"{cfg.model} ({kind}), step {final.get('step')}, loss "
-            f"{final.get('loss', float('nan')):.5f}, train PSNR (linear, sampled rays) "
-            f"{final.get('psnr_linear', float('nan')):.2f} dB")
+            f"{final.get('loss', float('nan')):.5f}, train PSNR ({cfg.loss}, sampled rays) "
+            f"{final.get('psnr_' + cfg.loss, float('nan')):.2f} dB")
 
 
 def render(args, run_dir) -> int:

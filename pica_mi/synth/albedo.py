@@ -752,7 +752,7 @@ def _paint_scalp_hair(col: np.ndarray, tx: _Texels, prm: AlbedoParams, noise: No
 
 
 def _paint_style_layer(col: np.ndarray, tx: _Texels, m: _Mouth, prm: AlbedoParams,
-                       noise: Noise) -> np.ndarray:
+                       noise: Noise, layers: dict | None = None) -> np.ndarray:
     """The person's styles (:func:`pica_mi.synth.styles.paint_styles`) over ``col``
     (N, 3), when ``prm.style`` is set."""
     if prm.style is not None:
@@ -761,7 +761,7 @@ def _paint_style_layer(col: np.ndarray, tx: _Texels, m: _Mouth, prm: AlbedoParam
         frame = FaceFrame(P=tx.P, L=tx.L, landmarks=tx.LM, iod=tx.iod, footprint=tx.fp,
                           labels=tx.labels, lips=m.lipm, mouth_dy=m.dy, mouth_s=m.s,
                           mouth_half_width=float(m.mw), upper_lip=m.hu, lower_lip=m.hl)
-        col = paint_styles(col, prm.style, frame, noise, prm.hair, prm.skin)
+        col = paint_styles(col, prm.style, frame, noise, prm.hair, prm.skin, layers)
     return col
 
 
@@ -777,6 +777,7 @@ def albedo_from_texels(
     size: int | None = None,
     params: AlbedoParams | None = None,
     styles: bool = False,
+    layers: dict | None = None,
 ) -> np.ndarray:
     """Paint the procedural albedo from the 3D position of every texel.
 
@@ -796,6 +797,8 @@ def albedo_from_texels(
         params: override the parameters drawn from ``seed``.
         styles: paint the person's styles too (see :mod:`pica_mi.synth.styles`); with
             ``params``, its ``style`` is used instead.
+        layers: when given, receives the styles' per-texel layers as ``(S, S)`` maps
+            (``"beard"``: where facial hair grows times its density; zero without styles).
 
     Returns:
         ``(S, S, 3) float32`` linear RGB albedo in ``[0, 0.95]``; texels outside ``valid`` are
@@ -831,7 +834,14 @@ def albedo_from_texels(
     col = _paint_brows(col, tx, prm, noise)
     col = _paint_eyes(col, tx, prm, noise)
     col = _paint_scalp_hair(col, tx, prm, noise)
-    col = _paint_style_layer(col, tx, mouth, prm, noise)
+    texel_layers: dict = {}
+    col = _paint_style_layer(col, tx, mouth, prm, noise, texel_layers)
+    if layers is not None:
+        beard = np.zeros((S, S, 1))
+        if "beard" in texel_layers:
+            beard[valid, 0] = texel_layers["beard"]
+            beard = dilate(beard, valid, iterations=None)
+        layers["beard"] = beard[..., 0].astype(np.float32)
 
     out[valid] = col
     out = np.clip(out, 0.0, MAX_ALBEDO)
@@ -872,7 +882,8 @@ def _eye_colour(rho, phi, P, fp, prm: AlbedoParams, noise: Noise, side: str):
 # --------------------------------------------------------------------------------------------
 # Head-model front end
 # --------------------------------------------------------------------------------------------
-def make_albedo(head, seed: int, size: int = 512, styles: bool = False) -> np.ndarray:
+def make_albedo(head, seed: int, size: int = 512, styles: bool = False,
+                layers: dict | None = None) -> np.ndarray:
     """Procedural albedo of identity ``seed`` in ``head``'s UV layout.
 
     ``head`` is any object with ``vertices (V,3)`` (mm), ``faces (F,3)``, ``uvs (T,2)``,
@@ -880,7 +891,7 @@ def make_albedo(head, seed: int, size: int = 512, styles: bool = False) -> np.nd
     index), such as :class:`pica_mi.head.model.HeadModel`. Row 0 of the result is ``v = 1``
     (the convention of Mitsuba's bitmap textures, see :mod:`pica_mi.head.uvmap`). ``styles``
     adds facial hair, a fringe, make-up and a skin mark as drawn for ``seed``
-    (:mod:`pica_mi.synth.styles`).
+    (:mod:`pica_mi.synth.styles`); ``layers``: see :func:`albedo_from_texels`.
 
     Returns:
         ``(size, size, 3) float32`` linear RGB albedo in ``[0, 0.95]``.
@@ -910,4 +921,5 @@ def make_albedo(head, seed: int, size: int = 512, styles: bool = False) -> np.nd
         for k, name in enumerate(names):
             labels[name] = (lab[..., k] > 0.5) & valid
     landmarks = {k: verts[int(v)] for k, v in head.landmarks.items()}
-    return albedo_from_texels(positions, valid, labels, landmarks, seed, size, styles=styles)
+    return albedo_from_texels(positions, valid, labels, landmarks, seed, size, styles=styles,
+                              layers=layers)

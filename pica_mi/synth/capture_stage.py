@@ -64,15 +64,79 @@ def frame_schedule(cfg: SynthConfig, expression_names, rng) -> list[tuple[str, s
     return out
 
 
-def identity_weights(head, index: int, seed: int) -> np.ndarray:
+def identity_weights(head, index: int, seed: int, modes: int = 12,
+                     sigma: float = 0.9) -> np.ndarray:
     """(I,) identity-mode weights of synthetic person ``index`` (person 0 of a single-identity
-    capture is still a random person, not the mean head)."""
+    capture is still a random person, not the mean head): the first ``modes`` modes (0: all)
+    drawn with standard deviation ``sigma`` (1 is a PCA model's natural scale, as ICT-FaceKit's
+    modes are), clipped at 2.2 sigma."""
     rng = np.random.default_rng([seed, 7, index])
     n = len(head.identity_names)
     w = np.zeros(n, np.float32)
-    k = min(n, 12)
-    w[:k] = rng.normal(0, 0.9, size=k)
-    return np.clip(w, -2.0, 2.0)
+    k = n if modes <= 0 else min(n, modes)
+    w[:k] = rng.normal(0, sigma, size=k)
+    return np.clip(w, -2.2 * sigma, 2.2 * sigma)
+
+
+def head_scale(cfg: SynthConfig, index: int) -> float:
+    """Person ``index``'s head size relative to the model's (1 without ``head_size_sd``)."""
+    if cfg.head_size_sd <= 0:
+        return 1.0
+    z = np.random.default_rng([cfg.seed, 8, index]).normal()
+    return float(1.0 + cfg.head_size_sd * np.clip(z, -2.0, 2.0))
+
+
+def beard_setup(cfg: SynthConfig, head, seed: int, beard_map: np.ndarray | None):
+    """(N,) mm each of ``head``'s vertices stands off the skin as facial hair, or None
+    (``cfg.beard_volume`` off, no styles, or no beard)."""
+    from pica_mi.synth.hair import beard_thickness, vertex_uv_lookup
+    from pica_mi.synth.styles import style_params
+
+    if not (cfg.beard_volume and cfg.styles) or beard_map is None:
+        return None
+    thickness = beard_thickness(seed, style_params(seed).beard)
+    if thickness <= 0:
+        return None
+    from pica_mi.synth.paint import smoothstep
+
+    # texels a head's UV layout shares between the jaw and the back of the neck (ICT's
+    # overlap 3 % of them) are read by both: facial hair stops where the styles' beard zone
+    # does, 60-90 mm behind the chin
+    z = np.asarray(head.vertices, np.float64)[:, 2]
+    front = smoothstep(-90.0, -60.0, z - float(head.vertices[head.landmarks["chin"], 2]))
+    return (np.clip(vertex_uv_lookup(head, beard_map), 0, 1) * thickness
+            * skin_vertices(head) * front)
+
+
+#: parts that are not skin (eyes, the shells over them, the mouth's inside, hair, lips):
+#: they may share texels with the face in a head's UV layout, and grow no beard
+NOT_SKIN = ("eye", "lacrimal", "mouth", "teeth", "gums", "hair", "lips", "brows", "lash")
+
+
+def skin_vertices(head) -> np.ndarray:
+    """(N,) 1 for ``head``'s skin vertices (its ``face`` and ``head_and_neck`` parts, or every
+    vertex when it has neither), 0 for those of a :data:`NOT_SKIN` part."""
+    parts = head.parts
+    n = len(head.vertices)
+    skin = np.zeros(n) if any(p in parts for p in ("face", "head_and_neck")) else np.ones(n)
+    for p in ("face", "head_and_neck"):
+        if p in parts:
+            skin[np.asarray(parts[p], np.int64)] = 1.0
+    for name, idx in parts.items():
+        if any(word in name.lower() for word in NOT_SKIN):
+            skin[np.asarray(idx, np.int64)] = 0.0
+    return skin
+
+
+def glasses_setup(cfg: SynthConfig, head, id_w: np.ndarray, seed: int):
+    """(GlassesParams, (positions (V, 3), faces) in the head frame or None)."""
+    from pica_mi.synth.glasses import glasses_mesh, glasses_params
+
+    prm = glasses_params(seed, cfg.glasses)
+    if not prm.worn:
+        return prm, None
+    neutral = head.shape(identity=id_w, expression={})
+    return prm, glasses_mesh(neutral, head.landmarks, prm)
 
 
 def hair_setup(cfg, head, id_w: np.ndarray, seed: int):
@@ -95,7 +159,10 @@ def hair_setup(cfg, head, id_w: np.ndarray, seed: int):
 class CaptureStage:
     """One person on the stage: the head mesh in Mitsuba, the lights, the cameras."""
 
-    def __init__(self, head, albedo: np.ndarray, cameras, spp: int, seed: int):
+    def __init__(self, head, albedo: np.ndarray, cameras, spp: int, seed: int,
+                 glasses=None):
+        """``glasses``: (GlassesParams, (positions, faces) in the head frame) of a person, the
+        positions None when the person wears none."""
         import mitsuba as mi
 
         from pica_mi.render.mesh import mitsuba_mesh
@@ -119,6 +186,15 @@ class CaptureStage:
         scene = {"type": "scene",
                  "integrator": {"type": "path", "max_depth": 3, "hide_emitters": True},
                  "head": mesh, **stage_emitters(seed)}
+        self.glasses = None
+        if glasses is not None and glasses[1] is not None:
+            from pica_mi.synth.glasses import FRAME_COLOURS
+
+            prm, (g_pos, g_faces) = glasses
+            self.glasses = g_pos
+            scene["glasses"] = mitsuba_mesh("glasses", g_pos, g_faces, bsdf={
+                "type": "roughplastic", "distribution": "ggx", "alpha": 0.2,
+                "diffuse_reflectance": {"type": "rgb", "value": list(FRAME_COLOURS[prm.colour])}})
         for i, cam in enumerate(cameras):
             # stratified samples: 3-4x less noise than independent ones at the same cost
             scene[f"sensor_{i:03d}"] = sensor_dict(cam, spp=spp, rfilter="box",
@@ -126,12 +202,17 @@ class CaptureStage:
         self.scene = mi.load_dict(scene)
         self.params = mi.traverse(self.scene)
 
-    def set_shape(self, vertices_world: np.ndarray) -> None:
+    def set_shape(self, vertices_world: np.ndarray, pose: np.ndarray | None = None) -> None:
+        """The head's vertices in the world; ``pose`` (3, 4), the head pose the glasses (if
+        any) follow."""
         import drjit as dr
         import mitsuba as mi
 
         p = np.ascontiguousarray(vertices_world[self.render_index].T, np.float32)
         self.params["head.vertex_positions"] = dr.ravel(mi.Point3f(p))
+        if self.glasses is not None and pose is not None:
+            g = np.ascontiguousarray((self.glasses @ pose[:, :3].T + pose[:, 3]).T, np.float32)
+            self.params["glasses.vertex_positions"] = dr.ravel(mi.Point3f(g))
         self.params.update()
 
     def render(self, camera_index: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
@@ -204,6 +285,8 @@ def _complete(capture_dir: Path, cfg: SynthConfig) -> bool:
     if written is None:
         return False
     wanted = json.loads(json.dumps(cfg.to_json()))  # tuples as lists, as written
+    # a setting added since the person was written had its default then
+    written = {**json.loads(json.dumps(SynthConfig().to_json())), **written}
     changed = sorted(k for k in set(written) | set(wanted)
                      if k != "n_identities" and written.get(k) != wanted.get(k))
     if changed:
@@ -282,17 +365,22 @@ def _write_json(path: Path, data: dict) -> None:
 def _synthesize_identity(cfg: SynthConfig, head, coarse, index: int, out: Path, progress: bool):
     from pica_mi.capture.multiface import MultifaceWriter
     from pica_mi.synth.albedo import make_albedo
-    from pica_mi.synth.hair import displace_hair
+    from pica_mi.synth.hair import displace_along_normals, displace_hair
     from pica_mi.synth.styles import style_params
     from pica_mi.synth.rig import dome_rig
-    from pica_mi.synth.stage import background_image, camera_colours
+    from pica_mi.synth.stage import background_image, camera_colours, stage_wall
     from pica_mi.synth.unwrap import TextureUnwrapper
 
     t0 = time.time()
     seed = cfg.seed * 1000 + index
     rng = np.random.default_rng([cfg.seed, index])
-    id_w = identity_weights(head, index, cfg.seed)
-    albedo = make_albedo(head, seed=seed, size=cfg.albedo_size, styles=cfg.styles)
+    id_w = identity_weights(head, index, cfg.seed, cfg.identity_modes, cfg.identity_sigma)
+    scale = head_scale(cfg, index)
+    layers: dict = {}
+    albedo = make_albedo(head, seed=seed, size=cfg.albedo_size, styles=cfg.styles,
+                         layers=layers)
+    beard = beard_setup(cfg, head, seed, layers.get("beard"))
+    glasses = glasses_setup(cfg, head, id_w, seed)
     if cfg.monocular:
         cameras = dome_rig(1, cfg.width, cfg.height, radius=700.0, cap_deg=1.0,
                            fov_y_deg=26.0, seed=cfg.seed, first_id=0)
@@ -300,7 +388,11 @@ def _synthesize_identity(cfg: SynthConfig, head, coarse, index: int, out: Path, 
         cameras = dome_rig(cfg.n_cameras, cfg.width, cfg.height, cap_deg=cfg.cap_deg,
                            seed=cfg.seed)
     colours = camera_colours(len(cameras), cfg.seed)
-    backgrounds = [background_image(cfg.width, cfg.height, cfg.seed * 100 + k)
+    if cfg.backdrop not in ("per-camera", "shared") or cfg.plates not in ("linear", "observed"):
+        raise ValueError(f"backdrop '{cfg.backdrop}' / plates '{cfg.plates}': choose "
+                         "per-camera|shared and linear|observed")
+    wall = stage_wall(cfg.seed) if cfg.backdrop == "shared" else None
+    backgrounds = [background_image(cfg.width, cfg.height, cfg.seed * 100 + k, wall)
                    for k in range(len(cameras))]
     schedule = frame_schedule(cfg, head.expression_names, rng)
     hair = hair_setup(cfg, head, id_w, seed)
@@ -309,18 +401,23 @@ def _synthesize_identity(cfg: SynthConfig, head, coarse, index: int, out: Path, 
     writer.write_cameras(cameras)
     _write_json(out / "tracked_mesh" / "parts.json",
                 {name: [int(i) for i in idx] for name, idx in coarse.parts.items()})
-    for cam, bg in zip(cameras, backgrounds):
-        writer.write_background(cam.id, bg)
-    stage = CaptureStage(head, albedo, cameras, cfg.spp, seed)
+    for cam, colour, bg in zip(cameras, colours, backgrounds):
+        writer.write_background(cam.id, colour.apply(bg) if cfg.plates == "observed" else bg)
+    if glasses[1] is not None and scale != 1.0:
+        glasses = (glasses[0], (glasses[1][0] * scale, glasses[1][1]))
+    stage = CaptureStage(head, albedo, cameras, cfg.spp, seed, glasses=glasses)
     unwrapper = TextureUnwrapper(coarse.faces, coarse.uvs, coarse.face_uvs, cfg.unwrap_size)
     frames_meta: dict = {}
     bar = tqdm(total=len(schedule) * len(cameras), disable=not progress, unit="img",
                desc=f"synth {out.name}")
     for f_index, (segment, frame, weights, pose) in enumerate(schedule):
         dense = head.shape(identity=id_w, expression=weights)
+        if beard is not None:
+            dense = displace_along_normals(dense, head.faces, beard)
         if hair is not None:
             dense = displace_hair(dense, *hair)
-        stage.set_shape(dense @ pose[:, :3].T + pose[:, 3])
+        dense = dense * scale
+        stage.set_shape(dense @ pose[:, :3].T + pose[:, 3], pose)
         images, masks = [], []
         for c, cam in enumerate(cameras):
             rgb, alpha = stage.render(c, seed=(f_index * 7919 + c) & 0x7FFFFFFF)
@@ -331,7 +428,7 @@ def _synthesize_identity(cfg: SynthConfig, head, coarse, index: int, out: Path, 
             images.append(observed)
             masks.append(alpha)
             bar.update(1)
-        tracked = coarse.shape(identity=id_w, expression=weights).astype(np.float32)
+        tracked = (coarse.shape(identity=id_w, expression=weights) * scale).astype(np.float32)
         writer.write_tracked_mesh(segment, frame, tracked, coarse.faces, coarse.uvs, coarse.face_uvs)
         writer.write_head_pose(segment, frame, pose)
         texture, _ = unwrapper(images, cameras, tracked @ pose[:, :3].T + pose[:, 3], masks=masks)
@@ -349,6 +446,9 @@ def _synthesize_identity(cfg: SynthConfig, head, coarse, index: int, out: Path, 
         "albedo_seed": seed,
         "styles": style_params(seed).to_json() if cfg.styles else None,
         "hair_volume": hair[2].to_json() if hair is not None else None,
+        "beard_volume_mm": round(float(beard.max()), 2) if beard is not None else 0.0,
+        "glasses": glasses[0].to_json(),
+        "head_scale": round(scale, 4),
         "frames": frames_meta,
         "cameras": {cam.id: colours[k].to_json() for k, cam in enumerate(cameras)},
         "tracked_mesh": {"vertices": int(len(coarse.vertices)), "faces": int(len(coarse.faces))},

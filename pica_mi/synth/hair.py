@@ -30,7 +30,8 @@ import numpy as np
 
 from pica_mi.synth.paint import smoothstep, sphere_fit
 
-__all__ = ["HairVolume", "hair_volume", "hair_weights", "scalp_center", "displace_hair"]
+__all__ = ["HairVolume", "hair_volume", "hair_weights", "scalp_center", "displace_hair",
+           "beard_thickness", "vertex_uv_lookup", "displace_along_normals"]
 
 _STREAM = 0x4A1E
 
@@ -113,4 +114,66 @@ def displace_hair(vertices: np.ndarray, weights: np.ndarray, center: np.ndarray,
     room = np.where(np.isfinite(room), np.maximum(room, 0.0), np.inf).min(1)
     t = np.minimum(t, room)
     out[idx] = v[idx] + u * t[:, None]
+    return out.astype(vertices.dtype)
+
+
+# ------------------------------------------------------------------ beards with volume
+#: thickness ranges (mm) of each facial-hair style of :data:`pica_mi.synth.styles.BEARDS`
+BEARD_THICKNESS_MM = {"moustache": (3.0, 6.0), "goatee": (4.0, 10.0), "circle": (4.0, 10.0),
+                      "full": (6.0, 14.0)}
+
+
+def beard_thickness(seed: int, beard: str) -> float:
+    """The mm a person's facial hair stands off the skin (0 without any), from the identity
+    seed through a stream of its own."""
+    if beard not in BEARD_THICKNESS_MM:
+        return 0.0
+    lo, hi = BEARD_THICKNESS_MM[beard]
+    return float(np.random.default_rng([int(seed) & 0xFFFFFFFF, _STREAM, 2]).uniform(lo, hi))
+
+
+def vertex_uv_lookup(head, texture: np.ndarray) -> np.ndarray:
+    """(N,) ``texture`` (S, S) at each of ``head``'s vertices: the mean over the faces around
+    the vertex of a bilinear sample a fifth of the way from the vertex's uv to the face's uv
+    centroid (inside the face's chart, so a vertex on a chart's edge does not read the
+    texels of the chart next to it; row 0 of the texture is v = 1)."""
+    faces, face_uvs = np.asarray(head.faces, np.int64), np.asarray(head.face_uvs, np.int64)
+    uvs = np.asarray(head.uvs, np.float64)
+    corner = uvs[face_uvs]  # (F, 3, 2)
+    inside = 0.8 * corner + 0.2 * corner.mean(1, keepdims=True)
+    S = texture.shape[0]
+    x = np.clip(inside[..., 0] * S - 0.5, 0, S - 1)
+    y = np.clip((1.0 - inside[..., 1]) * S - 0.5, 0, S - 1)
+    x0, y0 = np.floor(x).astype(int), np.floor(y).astype(int)
+    x1, y1 = np.minimum(x0 + 1, S - 1), np.minimum(y0 + 1, S - 1)
+    fx, fy = x - x0, y - y0
+    t = np.asarray(texture, np.float64)
+    value = ((t[y0, x0] * (1 - fx) + t[y0, x1] * fx) * (1 - fy)
+             + (t[y1, x0] * (1 - fx) + t[y1, x1] * fx) * fy)  # (F, 3)
+    n = len(head.vertices)
+    total = np.bincount(faces.ravel(), weights=value.ravel(), minlength=n)
+    count = np.bincount(faces.ravel(), minlength=n)
+    return total / np.maximum(count, 1)
+
+
+def vertex_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """(N, 3) area-weighted unit vertex normals."""
+    v = np.asarray(vertices, np.float64)
+    f = np.asarray(faces, np.int64)
+    n = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
+    out = np.zeros_like(v)
+    for k in range(3):
+        np.add.at(out, f[:, k], n)
+    return out / np.maximum(np.linalg.norm(out, axis=1, keepdims=True), 1e-12)
+
+
+def displace_along_normals(vertices: np.ndarray, faces: np.ndarray,
+                           offsets: np.ndarray) -> np.ndarray:
+    """``vertices`` (N, 3) moved ``offsets`` (N,) mm along their normals (a beard's volume:
+    the offsets follow the face through every expression, as the normals do)."""
+    idx = np.flatnonzero(offsets > 0)
+    if idx.size == 0:
+        return vertices.copy()
+    out = np.asarray(vertices, np.float64).copy()
+    out[idx] += vertex_normals(vertices, faces)[idx] * offsets[idx, None]
     return out.astype(vertices.dtype)

@@ -43,6 +43,13 @@ def prior_segments() -> dict[str, dict[str, float]]:
     }
 
 
+#: how the ``pva`` preset draws people on a scanned head model (``--head ict``): every identity
+#: mode at its natural scale, head sizes with a 4 % spread, hair volumes, beards with volume and
+#: glasses on a third of the people
+REALISTIC_PEOPLE = {"identity_modes": 0, "identity_sigma": 1.0, "head_size_sd": 0.04,
+                    "hair_volume": True, "beard_volume": True, "glasses": 1 / 3}
+
+
 @dataclass
 class SynthConfig:
     """Everything that determines a synthetic capture (stored in its manifest)."""
@@ -65,6 +72,13 @@ class SynthConfig:
     monocular: bool = False
     styles: bool = False  # per-person facial hair, fringes, make-up, skin marks
     hair_volume: bool = False  # per-person hair shells over the scalp (pica_mi.synth.hair)
+    beard_volume: bool = False  # facial hair (a style) stands off the skin (pica_mi.synth.hair)
+    glasses: float = 0.0  # the share of people wearing glasses (pica_mi.synth.glasses)
+    identity_modes: int = 12  # identity modes drawn per person (0: all of the head model's)
+    identity_sigma: float = 0.9  # their standard deviation (1: a model's natural scale)
+    head_size_sd: float = 0.0  # relative standard deviation of a person's head size
+    backdrop: str = "per-camera"  # "shared": one evenly lit stage wall seen by every camera
+    plates: str = "linear"  # "observed": plates through the camera's colour, as recorded
     seed: int = 0
     # talking-head preset (pica_mi.synth.talking_head): speech clips, one camera, off-views
     talking_head: bool = False
@@ -82,6 +96,10 @@ class SynthConfig:
 
     def to_json(self) -> dict:
         return asdict(self)
+
+    def update_people(self, settings: dict) -> None:
+        for k, v in settings.items():
+            setattr(self, k, v)
 
     @classmethod
     def from_json(cls, data: dict) -> SynthConfig:
@@ -101,7 +119,11 @@ def preset(name: str, **overrides) -> SynthConfig:
         cfg = SynthConfig(preset="pica")
     elif name == "pva":
         cfg = SynthConfig(preset="pva", n_identities=8, segments=dict(PVA_SEGMENTS),
-                          frames_per_segment=1, styles=True)
+                          frames_per_segment=1, styles=True, backdrop="shared",
+                          plates="observed")
+        if overrides.get("head") not in (None, "procedural"):
+            # a scanned head model: people as different as its identity space allows
+            cfg.update_people(REALISTIC_PEOPLE)
     elif name == "monocular":
         cfg = SynthConfig(preset="monocular", n_cameras=1, monocular=True,
                           segments={"S001_talking": {}}, frames_per_segment=48,

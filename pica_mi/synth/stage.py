@@ -46,28 +46,46 @@ def _smooth_noise(shape, rng, scale: int) -> np.ndarray:
     return up[:h, :w]
 
 
-def background_image(width: int, height: int, seed: int) -> np.ndarray:
+def background_image(width: int, height: int, seed: int,
+                     wall: np.ndarray | None = None) -> np.ndarray:
     """(H, W, 3) linear RGB: a studio wall with a soft vertical gradient, lighting falloff,
-    panels and fixtures, as one camera of the stage sees it."""
+    panels and fixtures, as one camera of the stage sees it.
+
+    ``wall`` (3,), the colour of a stage wall every camera of the rig sees (``backdrop
+    "shared"``, :func:`stage_wall`): an evenly lit cyclorama, as capture stages light
+    theirs (the same vertical gradient for every camera, +-1 % of falloff and texture), with
+    only thin stands in front of it, so each camera's plate has the wall's colour statistics
+    up to its own colour response; None: every camera sees a wall of its own."""
     rng = np.random.default_rng([seed, 202])
     y = np.linspace(0, 1, height)[:, None]
     x = np.linspace(0, 1, width)[None, :]
     base = rng.uniform(0.12, 0.35) * np.array([1.0, rng.uniform(0.9, 1.05), rng.uniform(0.85, 1.1)])
-    grad = 1.0 + 0.35 * (0.5 - y) + 0.1 * rng.normal() * (x - 0.5)
+    shared = wall is not None
+    if shared:
+        base = np.asarray(wall, np.float64)
+    grad = 1.0 + 0.35 * (0.5 - y) + 0.1 * rng.normal() * (x - 0.5) * (not shared)
     cx, cy = rng.uniform(0.2, 0.8, size=2)
     falloff = np.exp(-((x - cx) ** 2 + (y - cy) ** 2) / 0.25)
-    img = base[None, None, :] * (grad * (0.8 + 0.4 * falloff))[..., None]
-    img *= (1.0 + 0.08 * _smooth_noise((height, width), rng, max(4, width // 8)))[..., None]
+    light = (0.99 + 0.02 * falloff) if shared else (0.8 + 0.4 * falloff)
+    img = base[None, None, :] * (grad * light)[..., None]
+    texture = 0.01 if shared else 0.08
+    img *= (1.0 + texture * _smooth_noise((height, width), rng, max(4, width // 8)))[..., None]
     for _ in range(rng.integers(2, 6)):  # panels, stands and light fixtures
         x0, x1 = np.sort(rng.uniform(0, 1, 2))
         y0, y1 = np.sort(rng.uniform(0, 1, 2))
-        if rng.uniform() < 0.5:
+        if shared or rng.uniform() < 0.5:
             x1 = x0 + rng.uniform(0.01, 0.05)  # a thin vertical stand
         colour = rng.uniform(0.02, 0.7, size=3) * rng.uniform(0.3, 1.0)
         inside = (x >= x0) & (x <= x1) & (y >= y0) & (y <= y1)
         img = np.where(inside[..., None], colour[None, None, :], img)
     img += rng.normal(0, 0.004, size=img.shape)
     return np.clip(img, 0.0, 1.0).astype(np.float32)
+
+
+def stage_wall(seed: int) -> np.ndarray:
+    """(3,) linear RGB of the wall of stage ``seed``: a neutral to warm grey."""
+    rng = np.random.default_rng([seed, 203])
+    return rng.uniform(0.15, 0.3) * np.array([1.0, rng.uniform(0.95, 1.02), rng.uniform(0.9, 1.0)])
 
 
 def environment_map(seed: int, width: int = 128) -> np.ndarray:

@@ -164,17 +164,21 @@ def _beard_zone(st: StyleParams, f: FaceFrame) -> np.ndarray:
 
 
 def paint_styles(col: np.ndarray, st: StyleParams, f: FaceFrame, noise: Noise, hair: np.ndarray,
-                 skin: np.ndarray) -> np.ndarray:
+                 skin: np.ndarray, layers: dict | None = None) -> np.ndarray:
     """Paint ``st`` over the texel colours ``col`` (N, 3), returning the new colours.
 
     ``noise`` is the identity's :class:`pica_mi.synth.paint.Noise` (``value(q, layer)``,
-    ``fbm(p, scale, octaves, layer, footprint)``), ``hair`` and ``skin`` its base colours (3,)."""
+    ``fbm(p, scale, octaves, layer, footprint)``), ``hair`` and ``skin`` its base colours (3,).
+    ``layers``, when given, receives ``"beard"``: (N,) 0..1, where facial hair grows times its
+    density (what :func:`pica_mi.synth.hair.beard_offsets` gives volume)."""
     col = col.copy()
     L, LM, iod, P, fp = f.L, f.landmarks, f.iod, f.P, f.footprint
     N = L.shape[0]
 
     # ------------------------------------------------------------- facial hair
     zone = _beard_zone(st, f)
+    if layers is not None:
+        layers["beard"] = zone * st.beard_density
     idx = np.nonzero(zone > 0.02)[0]
     if idx.size:
         # Strokes running down the face, a fraction of a millimetre across.

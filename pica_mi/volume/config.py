@@ -162,7 +162,7 @@ class GlobalCodeFieldConfig:
 
     @classmethod
     def small(cls) -> GlobalCodeFieldConfig:
-        return cls(density_scale=10.0, density_init=-4.0)
+        return cls(code_size=64, density_scale=10.0, density_init=-4.0)
 
     def radiance_spec(self) -> MLPSpec:
         n_in = encoded_size(self.n_frequencies, self.include_input) + self.code_size
@@ -223,6 +223,7 @@ class VolumeConfig:
     half_extent_mm: float = 160.0
     stratified: bool = True            # seeded jitter inside each bin; False: bin centres
     min_transmittance: float = 0.0     # > 0: stop a ray once its transmittance drops below
+    background_gain: bool = False      # the older compositing: colour correction on I_bg too
 
     @classmethod
     def paper(cls) -> VolumeConfig:

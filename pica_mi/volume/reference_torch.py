@@ -110,11 +110,11 @@ def triplane_field_torch(params, x: torch.Tensor, d: torch.Tensor,
 
 def render_rays_torch(field_fn, origins: torch.Tensor, directions: torch.Tensor, u: torch.Tensor,
                       background: torch.Tensor | None = None, gain: torch.Tensor | None = None,
-                      bias: torch.Tensor | None = None):
+                      bias: torch.Tensor | None = None, background_gain: bool = False):
     """Volume rendering of rays in the volume frame. ``field_fn(x (M, 3), d (M, 3)) ->
     (sigma (M,), rgb (M, 3))``; origins, directions (R, 3); u (R, n_s) jitter in [0, 1);
-    background (R, 3). Returns (R, 4): ``gain * (I_rgb + (1 - I_alpha) bg) + bias`` and
-    ``I_alpha``."""
+    background (R, 3). Returns (R, 4): ``gain I_rgb + I_alpha bias + (1 - I_alpha) bg``
+    (``background_gain``: ``gain (I_rgb + (1 - I_alpha) bg) + bias``) and ``I_alpha``."""
     R, n = u.shape
     t0, t1, hit = box_span_torch(origins, directions)
     t0 = torch.where(hit, t0, torch.zeros_like(t0))
@@ -133,5 +133,8 @@ def render_rays_torch(field_fn, origins: torch.Tensor, directions: torch.Tensor,
     bg = torch.zeros(R, 3, device=u.device) if background is None else background
     gain = torch.ones(3, device=u.device) if gain is None else gain
     bias = torch.zeros(3, device=u.device) if bias is None else bias
-    L = gain * (I_rgb + (1 - I_alpha)[:, None] * bg) + bias
+    if background_gain:
+        L = gain * (I_rgb + (1 - I_alpha)[:, None] * bg) + bias
+    else:
+        L = gain * I_rgb + I_alpha[:, None] * bias + (1 - I_alpha)[:, None] * bg
     return torch.cat([L, I_alpha[:, None]], 1)

@@ -27,8 +27,10 @@ class _Slot:
 
 
 class VolumeRenderer:
-    """(H, W, 4) = [gain (I_rgb + (1 - I_alpha) I_bg) + bias, I_alpha] of a field, from a
-    capture camera, differentiable w.r.t. every torch input.
+    """(H, W, 4) = [gain I_rgb + I_alpha bias + (1 - I_alpha) I_bg, I_alpha] of a field (the
+    background as the camera records it; :class:`VolumeConfig`'s ``background_gain``: the
+    older ``gain (I_rgb + (1 - I_alpha) I_bg) + bias``), from a capture camera,
+    differentiable w.r.t. every torch input.
 
     ``make_field()`` builds the field of a new slot; ``camera`` fixes the film size;
     cameras must be undistorted pinholes with square pixels (Mitsuba's ``perspective``).
@@ -51,6 +53,7 @@ class VolumeRenderer:
             "integrator": {"type": "pica_volume", "n_samples": int(v.n_samples),
                            "stratified": bool(v.stratified),
                            "min_transmittance": float(v.min_transmittance),
+                           "background_gain": bool(v.background_gain),
                            "depth": bool(self.depth)},
             "sensor": sensor_dict(self._camera0),
         })

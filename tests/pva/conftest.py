@@ -101,7 +101,7 @@ class PixelAlignedScene:
         out = render_rays_torch(field, torch.tensor(o, dtype=torch.float32),
                                 torch.tensor(d, dtype=torch.float32), u,
                                 self.background.reshape(-1, 3)[torch.as_tensor(pix)],
-                                self.gain, self.bias)
+                                self.gain, self.bias, self.volume.background_gain)
         return out.reshape(H, W, 4) if pixels is None else out.reshape(-1, 1, 4)
 
 

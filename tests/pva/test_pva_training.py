@@ -482,9 +482,9 @@ def test_each_run_is_compared_with_the_cnerf_trained_on_the_same_people():
             "pva_many": {"model": "pva", "corpus": "c54", "trained_on": many},
             "cnerf_many": {"model": "cnerf", "corpus": "c54", "trained_on": many},
             "other": {"model": "pva", "corpus": "elsewhere", "trained_on": few}}
+    # no cNeRF trained on the same people: no ratio (another corpus's cNeRF is no reference)
     assert cnerf_references(meta) == {"pva": "cnerf", "cnerf": "cnerf",
-                                      "pva_many": "cnerf_many", "cnerf_many": "cnerf_many",
-                                      "other": "cnerf"}  # no match: the first cNeRF
+                                      "pva_many": "cnerf_many", "cnerf_many": "cnerf_many"}
     assert cnerf_references({"pva": meta["pva"]}) == {}
     # the same people: the cNeRF with the same encoding, widths and samples per ray first
     net = {"model": "pva", "corpus": "c54", "trained_on": many}

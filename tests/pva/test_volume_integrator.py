@@ -125,12 +125,47 @@ def test_coopvec_backend_matches_torch_reference(loss_weights):
         assert _rel(ours[key], ref) < 1e-3, key
 
 
-@pytest.mark.parametrize("residual,depth", [(False, False), (True, False), (True, True)])
-def test_gradients_match_finite_differences(loss_weights, residual, depth):
+@pytest.mark.parametrize("background_gain", [False, True])
+def test_compositing_takes_the_background_as_recorded(background_gain):
+    """The pixel is gain I_rgb + I_alpha bias + (1 - I_alpha) I_bg: the background as the
+    camera recorded it (the older compositing, gain (I_rgb + (1 - I_alpha) I_bg) + bias,
+    with ``background_gain``), for the integrator and the torch reference alike."""
+    s = PixelAlignedScene(tiny_field_config("camera_summarized"),
+                          background_gain=background_gain)
+    with torch.no_grad():
+        out = s.render()
+        gain, bias, bg = s.gain.clone(), s.bias.clone(), s.background.clone()
+        s.gain.copy_(torch.ones(3))
+        s.bias.zero_()
+        s.background.zero_()
+        bare = s.render()
+        s.gain.copy_(gain)
+        s.bias.copy_(bias)
+        s.background.copy_(bg)
+        ref = s.reference()
+    C, A = bare[..., :3], bare[..., 3:]
+    want = gain * (C + (1 - A) * bg) + bias if background_gain else \
+        gain * C + A * bias + (1 - A) * bg
+    assert float((1 - A).min()) < 0.5 < float((1 - A).max())  # head and background both seen
+    np.testing.assert_allclose(out[..., :3].numpy(), want.numpy(), atol=2e-5)
+    np.testing.assert_allclose(out.numpy(), ref.numpy(), atol=2e-5)
+    # where nothing is in front of it, the pixel is the recorded background itself
+    empty = (A[..., 0] < 1e-6).numpy()
+    assert empty.any()
+    if not background_gain:
+        np.testing.assert_allclose(out[..., :3].numpy()[empty], bg.numpy()[empty], atol=1e-6)
+
+
+@pytest.mark.parametrize("residual,depth,background_gain",
+                         [(False, False, False), (True, False, False), (True, True, False),
+                          (False, False, True)])
+def test_gradients_match_finite_differences(loss_weights, residual, depth, background_gain):
     """Central differences in float32 of a few of the largest-gradient entries of the field's
-    weights (N's and N_cf's first layers), the feature maps, the background and the gain."""
+    weights (N's and N_cf's first layers), the feature maps, the background, the gain and the
+    bias (with the background as recorded, and with the older compositing)."""
     s = PixelAlignedScene(tiny_field_config("camera_summarized", cf_residual=residual,
-                                            cf_depth=depth), n_samples=10)
+                                            cf_depth=depth), n_samples=10,
+                          background_gain=background_gain)
     (s.render() * loss_weights).sum().backward()
 
     def loss():  # summed in float64: float32 sums would drown the differences
@@ -141,7 +176,7 @@ def test_gradients_match_finite_differences(loss_weights, residual, depth):
     # the image is linear in the background and gain, smooth in the features; the networks
     # have ReLU kinks, hence their small steps
     checks = [("features", s.features, 5e-2), ("background", s.background, 0.1),
-              ("gain", s.gain, 0.1)] + [("weights", p, 2e-3) for p in flat_params[:2]] + \
+              ("gain", s.gain, 0.1), ("bias", s.bias, 0.05)] + [("weights", p, 2e-3) for p in flat_params[:2]] + \
         [("N_cf weights", s.params.cf.layers[0].weight, 2e-3)]
     for name, t, eps in checks:
         g = t.grad.reshape(-1).clone()
