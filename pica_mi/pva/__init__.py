@@ -7,11 +7,12 @@ its PyTorch reference) is the shared package :mod:`pica_mi.volume`; the march is
 | piece | where |
 |---|---|
 | run configuration (``small`` / ``paper``, pva or cnerf): frozen, built by ``replace`` | ``config.py`` ``PVARunConfig`` |
-| feature extractor N_feat (shallow encoder-decoder; U-Net / hourglass to re-check the choice), cNeRF's image encoder, background model (inpainted initial estimate + learned residual N_bg), per-camera gain and bias | ``networks.py`` |
-| corpus, splits (unseen identities, held-out cameras and segments, conditioning pool), samples, background estimates | ``datamanager.py`` |
-| the model (its model kinds: which field kind and which conditioning network), a training step (16 x 16 grid, one ray per cell, L2), predictions | ``method.py`` |
+| feature extractor N_feat (shallow encoder-decoder; U-Net / hourglass to re-check the choice), cNeRF's image encoder (pooled or flattened), background model (inpainted initial estimate + learned residual N_bg), per-camera gain and bias | ``networks.py`` |
+| corpus, splits (unseen identities, held-out cameras over the yaw range and segments, conditioning pool), samples, background estimates | ``datamanager.py`` |
+| the colour of cameras training never saw, from their plates | ``colour.py`` |
+| the model (its model kinds: which field kind and which conditioning network), a training step (16 x 16 grid, one ray per cell, L2 on sRGB), predictions | ``method.py`` |
 | run folders, evaluation | ``run.py`` |
 | ``pica-mi render pva`` | ``render.py`` |
-| Table 1 and the views ablation | ``report.py`` |
+| Table 1, the views ablation, person-level statistics, the best cNeRF | ``report.py`` |
 | the registry entry | ``spec.py`` |
 """

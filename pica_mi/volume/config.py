@@ -154,6 +154,8 @@ class GlobalCodeFieldConfig:
             raise ValueError(f"mlp_backend must be one of {MLP_BACKENDS}, got {self.mlp_backend!r}")
         if self.density_activation not in DENSITY_ACTIVATIONS:
             raise ValueError(f"density_activation must be one of {DENSITY_ACTIVATIONS}")
+        if self.code_size < 1:
+            raise ValueError(f"code_size must be >= 1, got {self.code_size}")
 
     @classmethod
     def paper(cls) -> GlobalCodeFieldConfig:
