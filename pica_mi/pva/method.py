@@ -155,8 +155,13 @@ class PVAMethod:
         return renderer.render(target_camera, head_pose, diff, const, background=bg,
                                gain=gain, bias=bias, pixels=pixels, seed=seed, slot=slot)
 
-    @torch.no_grad()
     def calibrate_heldout_colour(self) -> dict:
+        """:meth:`heldout_colour_estimates`, kept as :attr:`heldout_colour` for the metrics."""
+        self.heldout_colour = self.heldout_colour_estimates()
+        return self.heldout_colour
+
+    @torch.no_grad()
+    def heldout_colour_estimates(self) -> dict:
         """Give every camera training never saw the gain and bias its background plate tells
         (:func:`pica_mi.pva.colour.plate_colour`), when ``cfg.heldout_colour`` is ``plates``
         and the corpus has plates as recorded; returns what was done, for the metrics
@@ -193,7 +198,6 @@ class PVAMethod:
                 [response_error(*estimates[c], *truth[c]) for c in unseen])), 5)
             out["response_error_of_gain_1"] = round(float(np.mean(
                 [response_error(np.ones(3), np.zeros(3), *truth[c]) for c in unseen])), 5)
-        self.heldout_colour = out
         return out
 
     # ------------------------------------------------------------------ training

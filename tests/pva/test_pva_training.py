@@ -233,6 +233,14 @@ def test_eval_from_the_command_line(tiny_runs, tmp_path):
     m = json.loads(out.read_text())["unseen-identities"]
     assert {"mse", "psnr", "ssim", "n_images"} <= set(m) and m["views"] == 2 and m["n_images"] > 0
     assert (tmp_path / "metrics_unseen-identities_grid.png").exists()
+    # the test cameras' colour came from their plates (the pva preset records them as the
+    # cameras do), with its error against the synthetic truth
+    colour = m["heldout_colour"]
+    assert colour["method"] == "plates"
+    from pica_mi.pva.datamanager import PVASplits
+    held = PVASplits.load(tiny_runs["pva"] / "splits.json").heldout_cameras
+    assert sorted(colour["cameras"]) == sorted(held)
+    assert 0 <= colour["response_error"] and 0 < colour["response_error_of_gain_1"]
 
 
 def test_render_pva_of_a_new_person_from_posed_photos(tiny_runs, tmp_path, variant_name):
