@@ -9,13 +9,17 @@ run to a report costs only that run's evaluation.
 
 Differences between methods come with their uncertainty: every pair of runs is compared image
 by image on the same images (:func:`~pica_mi.metrics.report.paired_comparison`), with
-bootstrap 95% intervals of the mean MSE difference and of the MSE ratio, and the share of
-images on which each run wins (the statistics are :mod:`pica_mi.metrics.stats`').
-Those intervals are over images and leave out how much a method moves from one training seed
-to the next; runs of one setting with several ``--seed`` values are grouped, and two groups
-trained with the same seeds are compared seed by seed (:func:`seed_comparisons`), with a
-t interval over the seeds. ``report.json`` keeps each run's per-image MSEs (``per_image``),
-so that later analyses can pair runs across reports.
+bootstrap 95% intervals of the mean MSE difference and of the MSE ratio over the unseen people
+(all of a person's images drawn together: the person is the unit that varies), and the share
+of images on which each run wins (the statistics are :mod:`pica_mi.metrics.stats`'). Those
+intervals leave out how much a method moves from one training seed to the next; runs of one
+setting (their whole configuration, :func:`setting_key`) with several ``--seed`` values are
+grouped, and two groups trained with the same seeds are compared seed by seed
+(:func:`seed_comparisons`), with a t interval over the seeds, and person by person on the
+seed-averaged images (:func:`person_level`). :func:`against_best_cnerf` sets each PVA setting
+against the best cNeRF setting of the report, with the tuning table; :func:`person_spread`
+says how far apart the unseen people are. ``report.json`` keeps each run's per-image MSEs
+(``per_image``), so that later analyses can pair runs across reports.
 """
 from __future__ import annotations
 
