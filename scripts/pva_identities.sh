@@ -5,8 +5,9 @@
 # of procedural people (one head shape, styles only). PVA (camera-summarized) and cNeRF are
 # fitted on each with 10 unseen people held out: on the ICT corpus PVA with seeds 0 and 1 and
 # cNeRF with its two encoders (pool, fc; the 64-d code) on seed 0, on the procedural corpus
-# PVA and the better of those cNeRFs on seed 0 (EXTRA_SEEDS="2 3 ..." adds seeds of both
-# models on the ICT corpus). Then `report pva` over each corpus's runs.
+# PVA and the pooled-encoder cNeRF on seed 0, the same settings on both corpora
+# (EXTRA_SEEDS="2 3 ..." adds seeds of PVA and of the better cNeRF on the ICT corpus). Then
+# `report pva` over each corpus's runs.
 # Writes docs/results/pva/identities/{ict,procedural}/: report.md, report.json, views.png,
 # grids, corpus.json, and runs/ (run files and float16 final weights of the seed-0 runs, so
 # `pica-mi report pva pva=docs/results/pva/identities/ict/runs/pva_s0 ... --corpus CORPUS`
@@ -43,7 +44,7 @@ two() { "$@" & }  # one of two fits side by side
 
 fit ict pva_s0 --seed 0 & fit proc pva_s0 --seed 0; wait  # the splits first
 two fit ict cn_pool64_s0 --model cnerf --seed 0; fit ict cn_fc64_s0 --model cnerf --encoder fc --seed 0; wait
-fit ict pva_s1 --seed 1
+two fit ict pva_s1 --seed 1; fit proc cn_pool64_s0 --model cnerf --seed 0; wait
 report() {  # corpus, record name, labels...
   local corpus=$1 record=$2; shift 2
   local args=()
@@ -57,19 +58,18 @@ report() {  # corpus, record name, labels...
 report ict ict pva_s0 cn_pool64_s0 cn_fc64_s0
 best=$($PY -c "import json; t = json.load(open('$RECORD/ict.tmp/report.json'))['table']; \
 print('fc' if t['cn_fc64_s0']['mse'] < t['cn_pool64_s0']['mse'] else 'pool')")
-fit proc "cn_${best}64_s0" --model cnerf --encoder "$best" --seed 0
 for s in ${EXTRA_SEEDS:-}; do
   two fit ict "pva_s$s" --seed "$s"; fit ict "cn_${best}64_s$s" --model cnerf --encoder "$best" --seed "$s"; wait
 done
 seeds="0 1 ${EXTRA_SEEDS:-}"
 report ict ict $(for s in $seeds; do echo "pva_s$s"; done) cn_pool64_s0 cn_fc64_s0 \
   $(for s in ${EXTRA_SEEDS:-}; do echo "cn_${best}64_s$s"; done)
-report proc procedural pva_s0 "cn_${best}64_s0"
+report proc procedural pva_s0 cn_pool64_s0
 
 for record in ict procedural; do
   corpus=$([ $record = ict ] && echo ict || echo proc)
   cp "$OUT/${corpus}_corpus/corpus.json" "$RECORD/$record.tmp/"
-  for run in pva_s0 "cn_${best}64_s0"; do  # the headline runs, weights only
+  for run in pva_s0 $([ $record = ict ] && echo "cn_${best}64_s0" || echo cn_pool64_s0); do  # headline runs, weights only
     dst=$RECORD/$record.tmp/runs/$run
     mkdir -p "$dst/checkpoints"
     cp "$RUNS/$corpus/$run"/{pva.json,splits.json,trainer.json} "$dst/"
