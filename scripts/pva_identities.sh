@@ -45,27 +45,30 @@ two() { "$@" & }  # one of two fits side by side
 fit ict pva_s0 --seed 0 & fit proc pva_s0 --seed 0; wait  # the splits first
 two fit ict cn_pool64_s0 --model cnerf --seed 0; fit ict cn_fc64_s0 --model cnerf --encoder fc --seed 0; wait
 two fit ict pva_s1 --seed 1; fit proc cn_pool64_s0 --model cnerf --seed 0; wait
-report() {  # corpus, record name, labels...
-  local corpus=$1 record=$2; shift 2
+report() {  # corpus, record name, view counts ("1 2 4"), labels...
+  local corpus=$1 record=$2 views=$3; shift 3
   local args=()
   for label in "$@"; do
     [ -f "$RUNS/$corpus/$label/metrics.jsonl" ] && args+=("$label=$RUNS/$corpus/$label")
   done
   rm -rf "$RECORD/$record.tmp"
-  $PM report pva "${args[@]}" --out "$RECORD/$record.tmp" --views 1 2 4 --table-views 2 \
+  $PM report pva "${args[@]}" --out "$RECORD/$record.tmp" --views $views --table-views 2 \
     --reuse --quiet
 }
-report ict ict pva_s0 cn_pool64_s0 cn_fc64_s0
+report ict ict "1 2 4" pva_s0 cn_pool64_s0 cn_fc64_s0
 best=$($PY -c "import json; t = json.load(open('$RECORD/ict.tmp/report.json'))['table']; \
 print('fc' if t['cn_fc64_s0']['mse'] < t['cn_pool64_s0']['mse'] else 'pool')")
 for s in ${EXTRA_SEEDS:-}; do
   two fit ict "pva_s$s" --seed "$s"; fit ict "cn_${best}64_s$s" --model cnerf --encoder "$best" --seed "$s"; wait
 done
 seeds="0 1 ${EXTRA_SEEDS:-}"
-report ict ict $(for s in $seeds; do echo "pva_s$s"; done) cn_pool64_s0 cn_fc64_s0 \
+report ict ict "1 2 4" $(for s in $seeds; do echo "pva_s$s"; done) cn_pool64_s0 cn_fc64_s0 \
   $(for s in ${EXTRA_SEEDS:-}; do echo "cn_${best}64_s$s"; done)
-report proc procedural pva_s0 cn_pool64_s0
+report proc procedural 2 pva_s0 cn_pool64_s0
 
+cp "$RUNS/heldout_colour.json" "$RECORD/" 2>/dev/null || \
+  $PY benchmarks/pva_heldout_colour.py pva_s0="$RUNS/ict/pva_s0" cn_pool64_s0="$RUNS/ict/cn_pool64_s0" \
+    --threads 1 --out "$RECORD/heldout_colour.json"
 for record in ict procedural; do
   corpus=$([ $record = ict ] && echo ict || echo proc)
   cp "$OUT/${corpus}_corpus/corpus.json" "$RECORD/$record.tmp/"
