@@ -48,6 +48,22 @@ def variant(variant_name):
     dr.detail.clear_registry() if hasattr(dr.detail, "clear_registry") else None
 
 
+@pytest.fixture
+def serial_drjit(variant):
+    """Dr.Jit on the calling thread only, for the test's duration: tests that compare two
+    runs parameter for parameter (a resumed fit against an uninterrupted one). With worker
+    threads, reverse-mode scatter-adds sum in whichever order the threads take the blocks,
+    and Adam turns those last-bit differences in tiny gradients into ~1e-6 weight
+    differences from run to run."""
+    import drjit as dr
+
+    threads = dr.thread_count()
+    dr.set_thread_count(1)
+    yield variant
+    dr.sync_thread()
+    dr.set_thread_count(threads)
+
+
 @pytest.fixture(autouse=True, scope="module")
 def _drjit_state_cleared_between_modules():
     """After each test module (a group of tests), what its Mitsuba objects left behind is

@@ -119,6 +119,7 @@ def test_the_basis_from_inversions_starts_at_the_frames_mean_latent(tiny_video,
     assert torch.allclose(q.T @ q, torch.eye(3), atol=1e-5)
 
 
+@pytest.mark.usefixtures("serial_drjit")
 def test_a_resumed_fit_continues_where_it_stopped(tiny_video, tiny_prior_dir, tmp_path):
     import torch
 

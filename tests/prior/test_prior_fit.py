@@ -134,6 +134,7 @@ def test_a_smaller_prior_keeps_the_held_out_people(tiny_prior_corpus):
         prior_splits(names, cap, PriorConfig(n_heldout_identities=1, n_train_identities=3))
 
 
+@pytest.mark.usefixtures("serial_drjit")
 def test_a_resumed_prior_fit_continues_where_it_stopped(tiny_prior_corpus, tmp_path):
     """Stopped at step 4 and resumed to 8, the prior ends where 8 steps in one go end: the
     generator, the latent tables and the logged losses."""
