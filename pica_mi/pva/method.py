@@ -208,7 +208,7 @@ class PVAMethod:
         pixels = [grid_pixels(rng, W, H, cfg.ray_grid) for _ in samples]
         seeds = [int(rng.integers(2 ** 31)) for _ in samples]
         mine = dist.shard(list(range(len(samples))))
-        loss, sq = 0.0, 0.0
+        loss, sq, opacity = 0.0, 0.0, 0.0
         for slot, b in enumerate(mine):
             s = samples[b]
             pose = d.head_pose(s.identity, s.segment, s.frame)
@@ -222,8 +222,12 @@ class PVAMethod:
             err = (pred - gt).pow(2).mean()
             loss = loss + err / len(mine)
             sq += float(err.detach()) / len(mine)
+            opacity += float(out[:, 0, 3].detach().mean()) / len(mine)
+        # opacity: the rays' mean alpha; a volume that empties (a fit stuck on the plates
+        # alone) shows as opacity -> 0 long before the images are looked at
         return {"loss": loss, "l2": loss.detach() if torch.is_tensor(loss) else loss,
-                f"psnr_{cfg.loss}": float(-10 * np.log10(max(sq, 1e-12)))}
+                f"psnr_{cfg.loss}": float(-10 * np.log10(max(sq, 1e-12))),
+                "opacity": opacity}
 
     # ------------------------------------------------------------------ prediction
     @torch.no_grad()

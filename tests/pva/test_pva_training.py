@@ -171,7 +171,9 @@ def cli_run(tiny_corpus, tmp_path_factory, variant_name):
 def test_fit_from_the_command_line_records_its_options(cli_run):
     run = cli_run
     lines = (run / "metrics.jsonl").read_text().splitlines()
-    assert json.loads(lines[-1])["step"] == 3
+    last = json.loads(lines[-1])
+    assert last["step"] == 3
+    assert 0.0 < last["opacity"] < 1.0      # the rays' mean alpha: a volume, not empty
     assert sorted(p.name for p in (run / "checkpoints").glob("*.pt"))[-1] == "step_00000003.pt"
     info = json.loads((run / "pva.json").read_text())
     assert info["method"] == "pva" and info["config"]["ray_grid"] == 4
