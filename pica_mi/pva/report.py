@@ -35,6 +35,7 @@ from pica_mi.metrics.report import paired_comparison, paired_table, seed_table
 from pica_mi.metrics.stats import match_by_name, ratio_of_means, t_interval
 
 COLUMNS = ("mse", "psnr", "ssim", "lpips")
+EMPTY_OPACITY = 0.2   # below this mean alpha over the head mask a run has modelled no head
 
 
 def training_summary(run_dir) -> dict:
@@ -520,12 +521,21 @@ def _markdown(data: dict) -> str:
         lines += ["", "## Where the error is", "",
                   "The whole-image MSE split into the band within 2 pixels of the head's "
                   "outline, the head inside it and the background outside it (each region's "
-                  "squared error over all pixels, so the three add up to the MSE).", "",
-                  "| method | MSE | silhouette | head | background |", "|---|---|---|---|---|"]
+                  "squared error over all pixels, so the three add up to the MSE); opacity: "
+                  "the rendered alpha averaged over the head mask.", "",
+                  "| method | MSE | silhouette | head | background | opacity |",
+                  "|---|---|---|---|---|---|"]
         for label, row in regions.items():
             lines.append(f"| {meta[label]['method']} (`{label}`) | {_fmt(row['mse'])} | "
                          f"{_fmt(row['mse_silhouette'])} | {_fmt(row.get('mse_head'))} | "
-                         f"{_fmt(row.get('mse_background'))} |")
+                         f"{_fmt(row.get('mse_background'))} | "
+                         f"{_fmt(row.get('opacity_head'), 3)} |")
+        empty = [label for label, row in regions.items()
+                 if row.get("opacity_head") is not None and row["opacity_head"] < EMPTY_OPACITY]
+        if empty:
+            lines += ["", "**Empty volumes**: " + ", ".join(f"`{la}`" for la in empty) +
+                      f" render an opacity below {EMPTY_OPACITY} over the head: the fit fell "
+                      "back to the background plates and models no head."]
     lines += ["", "## Number of conditioning views", "",
               "| method | views | MSE | PSNR | SSIM | LPIPS |", "|---|---|---|---|---|---|"]
     for label, per in data["views"].items():

@@ -151,6 +151,8 @@ def eval_items(method, split: str, args=None) -> list:
 
 
 def predict(method, sample) -> dict:
+    import numpy as np
+
     from pica_mi.metrics.image_metrics import mse_255, mse_regions
 
     p = method.predict(sample)
@@ -159,6 +161,9 @@ def predict(method, sample) -> dict:
         extra["mse_face"] = mse_255(p["rgb"], p["gt"], p["mask"])
         for region, v in mse_regions(p["rgb"], p["gt"], p["mask"]).items():
             extra[f"mse_{region}"] = v
+        inside = np.asarray(p["mask"]) > 0.5
+        if inside.any():    # the rendered alpha over the head: ~0 where the volume emptied
+            extra["opacity_head"] = float(np.asarray(p["alpha"])[inside].mean())
     s = sample
     return {"name": f"{s.identity}/{s.segment}/{s.frame}/{s.target}", "rgb": p["rgb"],
             "gt": p["gt"], "metric_mask": None, "extra": extra,

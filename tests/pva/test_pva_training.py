@@ -289,6 +289,12 @@ def test_report_pva_from_the_command_line(tiny_runs, tmp_path):
     assert row["mse_silhouette"] + row["mse_head"] + row["mse_background"] == \
         pytest.approx(row["mse"], rel=1e-9)
     assert min(row["mse_silhouette"], row["mse_head"]) > 0
+    assert 0.0 <= row["opacity_head"] <= 1.0
+    from pica_mi.pva.report import _markdown
+
+    assert "Empty volumes" not in _markdown(data)
+    data["table"]["cnerf"]["opacity_head"] = 0.01     # a fit left with the plates alone
+    assert "**Empty volumes**: `cnerf` render" in _markdown(data)
     assert set(data["views"]["pva"]) == {"1", "2"}
     text = (rep / "report.md").read_text()
     assert "cNeRF" in text and "camera-summarized (residual N_cf)" in text
