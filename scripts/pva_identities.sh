@@ -18,17 +18,11 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 bash scripts/setup.sh
-OUT=${OUT:-out}
-ITERS=${ITERS:-4000}
-PM=.venv/bin/pica-mi
-PY=.venv/bin/python
-RUNS=$OUT/pvaid
-RECORD=docs/results/pva/identities
+. scripts/lib/pva_runs.sh
 SYNTH="--size 128 --identities 28 --cameras 32 --spp 25 --jobs 2 --quiet"
 [ -f "$OUT/ict_corpus/corpus.json" ] || $PM synth --preset pva --head ict --out "$OUT/ict_corpus" $SYNTH
 [ -f "$OUT/proc_corpus/corpus.json" ] || $PM synth --preset pva --out "$OUT/proc_corpus" $SYNTH
 
-. scripts/lib/pva_runs.sh
 two() { "$@" & }  # one of two fits side by side
 
 fit ict pva_s0 --seed 0 & fit proc pva_s0 --seed 0; wait  # the splits first

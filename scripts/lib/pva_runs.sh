@@ -1,4 +1,5 @@
-# Helpers of the PVA-identities experiments (sourced; needs PM, ITERS, RUNS, RECORD, OUT).
+# Helpers of the PVA-identities experiments, sourced from the repository root: the settings
+# (OUT, ITERS default 4000, the pica-mi and python of .venv, RUNS=$OUT/pvaid, RECORD) and:
 #   fit CORPUS NAME OPTION...   fits $RUNS/CORPUS/NAME on $OUT/CORPUS_corpus unless it holds
 #                               its step-ITERS checkpoint; every run but pva_s0 takes pva_s0's
 #                               splits (the same 10 unseen people)
@@ -6,6 +7,13 @@
 #                               $RECORD/RECORD.tmp (evaluations cached in the run folders)
 #   adopt CORPUS RECORD NAME    a run whose weights a record holds (RECORD/runs/NAME) copied
 #                               into $RUNS when this machine has no fit of it
+OUT=${OUT:-out}
+ITERS=${ITERS:-4000}
+PM=.venv/bin/pica-mi
+PY=.venv/bin/python
+RUNS=$OUT/pvaid
+RECORD=docs/results/pva/identities
+
 fit() {
   local corpus=$1 name=$2; shift 2
   local dir=$RUNS/$corpus/$name
@@ -31,19 +39,26 @@ report() {
 adopt() {
   local corpus=$1 record=$2 name=$3
   local dir=$RUNS/$corpus/$name src=$RECORD/$record/runs/$name
-  [ -d "$dir/checkpoints" ] || [ ! -d "$src" ] || { mkdir -p "$RUNS/$corpus"; cp -r "$src" "$dir"; }
+  [ -d "$dir/checkpoints" ] || [ ! -d "$src" ] || {
+    mkdir -p "$RUNS/$corpus"; cp -r "$src" "$dir"; touch "$dir/.adopted"; }
 }
 
 # keep RECORD/RECORD.tmp/runs/NAME: run files, metrics and float16 final weights of NAME
+# (nothing where this machine has no such run; an adopted run's file as it was)
 keep_weights() {
   local corpus=$1 record=$2 name=$3
   local dst=$RECORD/$record.tmp/runs/$name src=$RUNS/$corpus/$name last
+  [ -d "$src/checkpoints" ] || return 0
   mkdir -p "$dst/checkpoints"
   for f in pva.json splits.json trainer.json metrics.jsonl; do
     [ -f "$src/$f" ] && cp "$src/$f" "$dst/"
   done
   last=$(ls "$src"/checkpoints/step_*.pt | sort | tail -n 1)
-  $PY -m pica_mi.train.export "$last" "$dst/checkpoints/$(basename "$last")"
+  if [ -f "$src/.adopted" ]; then
+    cp "$last" "$dst/checkpoints/"
+  else
+    $PY -m pica_mi.train.export "$last" "$dst/checkpoints/$(basename "$last")"
+  fi
 }
 
 # RECORD/RECORD.tmp -> RECORD/RECORD, its JSON files' repository paths made relative
