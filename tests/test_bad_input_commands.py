@@ -315,6 +315,8 @@ COMMANDS: dict[str, list[tuple[str, list[str], str]]] = {
          "'a'"),
         ("views 0", ["report", "pva", "{pva}", "--views", "0", "--out", "{missing}"],
          "view counts"),
+        ("threads 0", ["report", "pva", "{pva}", "--threads", "0", "--out", "{missing}"],
+         "--threads"),
         ("out is a file", ["report", "pva", "{pva}", "--out", "{plain}"], "{plain}"),
     ],
 }

@@ -209,6 +209,8 @@ def add_report_arguments(parser) -> None:
     parser.add_argument("--reuse", action="store_true",
                         help="read back evaluations already made of the same checkpoints "
                              "(kept in RUN/evaluations/) instead of making them again")
+    parser.add_argument("--threads", type=int, default=None,
+                        help="CPU threads for PyTorch and Dr.Jit (default: all cores)")
     parser.add_argument("--quiet", action="store_true")
 
 
@@ -236,8 +238,10 @@ def report(args) -> int:
     if min(args.views) < 1 or args.table_views < 1:
         raise ValueError("view counts must be >= 1")
     methods.check_positive("max-images", args.max_images)
+    methods.check_positive("threads", args.threads)
     check_output_folder(args.out)
     pica_mi.set_variant(args.variant)
+    pica_mi.set_threads(args.threads)
     data = pva_report(runs, args.out, tuple(args.views), args.table_views, args.max_images,
                       None if args.lpips == "none" else args.lpips, args.corpus,
                       progress=not args.quiet, reuse=args.reuse, n_samples=samples)
