@@ -15,7 +15,8 @@ BENCH = Path(__file__).resolve().parents[1] / "benchmarks"
 @pytest.mark.slow
 def test_run_all_quick_writes_one_summary(tmp_path):
     done = subprocess.run([sys.executable, str(BENCH / "run_all.py"), "--quick", "--out",
-                           str(tmp_path)], capture_output=True, text=True, timeout=900)
+                           str(tmp_path)], capture_output=True, text=True,
+                          timeout=3600)   # a hang guard: ~2 min idle, 15+ beside two fits
     assert done.returncode == 0, done.stdout[-2000:] + done.stderr[-2000:]
     records = json.loads((tmp_path / "summary.json").read_text())
     assert [r["name"] for r in records] == ["pixel_decoder", "pica_frame", "pica_frame",
