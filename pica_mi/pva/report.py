@@ -368,7 +368,8 @@ def pva_report(runs: dict, out, views=(1, 2, 3, 4), table_views: int = 2,
         W, H = method.data.size
         net_cfg = cfg.cnerf if cfg.model == "cnerf" else cfg.field
         meta[label] = {"run": str(run_dir), "method": describe(method), "model": cfg.model,
-                       "corpus": str(method.data.root),
+                       # resolved: a run file may name it relative to where it was made
+                       "corpus": str(Path(method.data.root).resolve()),
                        "trained_on": list(method.data.splits.train_identities),
                        "aggregation": cfg.field.aggregation if cfg.model == "pva" else None,
                        "config": cfg.name, "network": network(method),

@@ -620,3 +620,27 @@ def test_fit_pva_reads_a_distorted_corpus_at_a_size_and_refuses_it_without(tiny_
                 "--masks-from", str(tiny_corpus), "--quiet"]) == 0
     m = json.loads((tmp_path / "m.json").read_text())["unseen-identities"]
     assert m["n_images"] == 2 and np.isfinite(m["mse_face"])
+
+
+def test_a_run_file_naming_its_corpus_relatively_is_the_same_setting(tiny_runs, tmp_path,
+                                                                      monkeypatch):
+    """A run whose pva.json names the corpus relative to where it was made (as committed
+    records do) groups with a run of the same setting that names it absolutely."""
+    import os
+    import shutil
+
+    from pathlib import Path
+
+    from pica_mi.pva.report import pva_report, seed_groups
+
+    other = tmp_path / "seed1"
+    shutil.copytree(tiny_runs["pva"], other)
+    info = json.loads((other / "pva.json").read_text())
+    corpus = Path(info["corpus"])
+    monkeypatch.chdir(corpus.parent)
+    info["corpus"], info["seed"] = os.path.relpath(corpus, corpus.parent), 1
+    (other / "pva.json").write_text(json.dumps(info))
+    data = pva_report({"s0": tiny_runs["pva"], "s1": other}, tmp_path / "report", views=(2,),
+                      lpips=None, progress=False)
+    assert data["runs"]["s0"]["corpus"] == data["runs"]["s1"]["corpus"] == str(corpus.resolve())
+    assert seed_groups(data["runs"]) == [["s0", "s1"]]
