@@ -103,7 +103,7 @@ def main() -> None:
             seg, _, fid = item.partition("/")
             fr = Frame(seg, fid)
             img, pose = d.image(fr).numpy(), d.head_pose(fr)
-            cfg = InversionConfig(pti_steps=args.pti_steps)
+            cfg = InversionConfig(pti_steps=args.pti_steps, loss_space="linear")  # its record's
             ws, hist = invert(prior, [img], [cam], pose, cfg, backgrounds=[bg])
             tuned, hist_pti = pivotal_tuning(prior, ws, [img], [cam], pose, cfg,
                                              backgrounds=[bg])

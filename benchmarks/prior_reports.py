@@ -3,6 +3,11 @@ image (e.g. the default prior against the quarter-data prior: does more data hel
 stage (inversion, PTI) and camera set, the MSE ratio B / A and the PSNR difference A - B
 with 95 % bootstrap intervals clustered by person (:mod:`pica_mi.metrics.stats`).
 
+The camera sets: the report's ``heldout_cameras`` (no person was trained on them: the
+headline) and ``other_cameras`` (all but the inputs), and ``validation_cameras``, the other
+cameras less the held-out ones (cameras the prior trained on, other people's): where a
+setting of inversion or PTI is chosen, so that the held-out cameras stay a test.
+
 Usage: python benchmarks/prior_reports.py A=REPORT.json B=REPORT.json [--json F]
 """
 from __future__ import annotations
@@ -15,6 +20,13 @@ import numpy as np
 from _result import _commit
 
 from pica_mi.metrics.stats import clustered_bootstrap, clustered_mean
+
+
+def camera_sets(record: dict) -> list[str]:
+    sets = list(record["camera_sets"])
+    if "other_cameras" in sets and "heldout_cameras" not in sets:
+        sets.append("validation_cameras")
+    return sets
 
 
 def main() -> None:
@@ -31,9 +43,9 @@ def main() -> None:
     out = {"a": {"label": la, "report": pa, "prior": ra["prior"]},
            "b": {"label": lb, "report": pb, "prior": rb["prior"]}, "comparisons": {}}
     for stage in ("inversion", "pti"):
-        for cams in ("heldout_cameras", "other_cameras"):
+        for cams in ("heldout_cameras", "other_cameras", "validation_cameras"):
             rows = [(r, by_name[r["name"]]) for r in ra["per_image"]
-                    if r["stage"] == stage and cams in r["camera_sets"] and r["name"] in by_name]
+                    if r["stage"] == stage and cams in camera_sets(r) and r["name"] in by_name]
             if len(rows) < 2:
                 continue
             people = [r["identity"] for r, _ in rows]
@@ -43,6 +55,8 @@ def main() -> None:
             boot = clustered_bootstrap(mse_b, mse_a, people)
             out["comparisons"][f"{stage}/{cams}"] = {
                 "images": len(rows), "people": len(set(people)),
+                f"psnr_{la}": float(np.mean([r["psnr"] for r, _ in rows])),
+                f"psnr_{lb}": float(np.mean([s["psnr"] for _, s in rows])),
                 f"mse_ratio_{lb}_over_{la}": boot["ratio"],
                 "ratio_ci95": boot["ratio_ci95"],
                 f"psnr_gain_of_{la}": clustered_mean(gain, people),

@@ -26,6 +26,9 @@ def add_parser(sub) -> None:
                    help="pivotal-tuning steps at most (300; 0: none)")
     p.add_argument("--lr", type=float, default=0.02, help="inversion learning rate")
     p.add_argument("--pti-lr", type=float, default=3e-4, help="pivotal-tuning learning rate")
+    p.add_argument("--loss-space", default="srgb", choices=("linear", "srgb"),
+                   help="the squared error on sRGB, the encoding images are scored in "
+                        "(default), or on linear RGB")
     p.add_argument("--ray-grid", type=int, default=16, help="G x G rays per image and step")
     p.add_argument("--corpus", default=None, help="the prior's corpus, if it moved")
     p.add_argument("--seed", type=int, default=0)
@@ -51,7 +54,8 @@ def run(args) -> int:
     from pica_mi.pva.render import read_head_pose
 
     cfg = InversionConfig(steps=args.steps, lr=args.lr, ray_grid=args.ray_grid,
-                          pti_steps=args.pti_steps, pti_lr=args.pti_lr, seed=args.seed)
+                          pti_steps=args.pti_steps, pti_lr=args.pti_lr,
+                          loss_space=args.loss_space, seed=args.seed)
     if len(args.images) != len(args.cameras):
         raise ValueError(f"{len(args.images)} --images need as many --cameras ids, got "
                          f"{len(args.cameras)}")

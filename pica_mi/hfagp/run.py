@@ -62,7 +62,8 @@ def initial_basis(method: MonocularMethod, cfg: MonocularConfig, progress: bool 
         method.model.basis.set(raw, delta)
         return {"basis_init": "random"}
     frames = farthest_frames(d, cfg.init_frames)
-    inv = InversionConfig(steps=cfg.init_steps, seed=cfg.seed)
+    # on linear RGB, as for every recorded run: a basis start, which 4,000 steps wash out
+    inv = InversionConfig(steps=cfg.init_steps, loss_space="linear", seed=cfg.seed)
     ws, record = [], []
     for fr in tqdm(frames, desc="basis from inversions", unit="frame", disable=not progress):
         w, history = invert(gen, [d.image(fr).numpy()], [d.camera], d.head_pose(fr), inv,

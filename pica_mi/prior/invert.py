@@ -3,7 +3,9 @@ a person's few posed images -> a W+ latent of the prior (the generator frozen), 
 generator tuned around that pivot so that it reproduces the person exactly.
 
 Both optimise the squared error of ``ray_grid^2`` stratified rays per image and step
-(composited over each image's background, black by default), with Adam:
+(composited over each image's background, black by default), with Adam, on sRGB (the
+encoding the images are scored in, whose error weighs the dark parts, eyes, brows and the
+mouth, more than the linear one does; the default) or on linear RGB (``loss_space``):
 
 * :func:`invert`: ``ws`` (num_ws, latent_dim) from :meth:`Generator.mean_ws`, plus
   ``lambda_mean |ws - mean|^2`` (mean over entries) so that an image that pins a latent
@@ -40,9 +42,13 @@ class InversionConfig:
     check_every: int = 20
     patience: int = 3
     min_improvement: float = 0.005
+    loss_space: str = "srgb"
     seed: int = 0
 
     def __post_init__(self):
+        if self.loss_space not in ("linear", "srgb"):
+            raise ValueError(f"inversion: loss_space must be 'linear' or 'srgb', got "
+                             f"{self.loss_space!r}")
         for name in ("ray_grid", "check_every", "patience"):
             if getattr(self, name) < 1:
                 raise ValueError(f"inversion: {name} must be >= 1, got {getattr(self, name)}")
@@ -89,9 +95,12 @@ def _targets(images, backgrounds, device):
     return out
 
 
-def _ray_loss(generator, ws, targets, cameras, head_pose, rng, ray_grid):
+def _ray_loss(generator, ws, targets, cameras, head_pose, rng, ray_grid,
+              loss_space="linear"):
+    from pica_mi.capture.images import srgb_torch
     from pica_mi.pva.method import grid_pixels
 
+    encode = srgb_torch if loss_space == "srgb" else (lambda x: x)
     loss = 0.0
     for slot, ((img, bg), cam) in enumerate(zip(targets, cameras)):
         pixels = grid_pixels(rng, cam.width, cam.height, ray_grid)
@@ -99,7 +108,7 @@ def _ray_loss(generator, ws, targets, cameras, head_pose, rng, ray_grid):
                                    seed=int(rng.integers(2 ** 31)), slot=slot)
         idx = torch.as_tensor(pixels.astype(np.int64), device=img.device)
         rgb = out["rgb"] if bg is None else out["rgb"] + (1 - out["alpha"])[:, None] * bg[idx]
-        loss = loss + (rgb - img[idx]).pow(2).mean() / len(targets)
+        loss = loss + (encode(rgb) - encode(img[idx])).pow(2).mean() / len(targets)
     return loss
 
 
@@ -136,7 +145,8 @@ def invert(generator, images, cameras, head_pose, cfg: InversionConfig | None = 
         rng = np.random.default_rng([cfg.seed, 71])
         stop = StopRule(cfg.check_every, cfg.patience, cfg.min_improvement)
         for _ in tqdm(range(cfg.steps), desc="invert", unit="step", disable=not progress):
-            data = _ray_loss(generator, ws, targets, cameras, head_pose, rng, cfg.ray_grid)
+            data = _ray_loss(generator, ws, targets, cameras, head_pose, rng, cfg.ray_grid,
+                             cfg.loss_space)
             loss = data + cfg.lambda_mean * (ws - mean).pow(2).mean()
             opt.zero_grad(set_to_none=True)
             loss.backward()
@@ -169,7 +179,8 @@ def pivotal_tuning(generator, ws, images, cameras, head_pose,
     n = sum(p.numel() for p in params)
     for _ in tqdm(range(cfg.pti_steps), desc="pivotal tuning", unit="step",
                   disable=not progress):
-        data = _ray_loss(tuned, ws, targets, cameras, head_pose, rng, cfg.ray_grid)
+        data = _ray_loss(tuned, ws, targets, cameras, head_pose, rng, cfg.ray_grid,
+                             cfg.loss_space)
         anchor = sum((p - s).pow(2).sum() for p, s in zip(params, start)) / n
         loss = data + cfg.lambda_anchor * anchor
         opt.zero_grad(set_to_none=True)

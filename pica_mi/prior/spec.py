@@ -131,6 +131,9 @@ def add_report_arguments(parser) -> None:
                         help="pivotal-tuning learning rate")
     parser.add_argument("--ray-grid", type=int, default=inv.ray_grid,
                         help="G x G rays per image and step")
+    parser.add_argument("--loss-space", default=inv.loss_space, choices=("linear", "srgb"),
+                        help=f"the squared error of inversion and PTI on linear RGB or on "
+                             f"sRGB (default {inv.loss_space})")
     parser.add_argument("--reference", nargs="*", default=[], metavar="LABEL=RUN",
                         help="PVA / cNeRF runs on the same corpus holding out the same "
                              "people, rendered at the same cameras")
@@ -153,7 +156,8 @@ def report(args) -> int:
     from pica_mi.pva.run import RUN_FILE as PVA_FILE
 
     inv = InversionConfig(steps=args.steps, pti_steps=args.pti_steps, lr=args.lr,
-                          pti_lr=args.pti_lr, ray_grid=args.ray_grid, seed=args.seed)
+                          pti_lr=args.pti_lr, ray_grid=args.ray_grid,
+                          loss_space=args.loss_space, seed=args.seed)
     cfg = HeldoutConfig(n_views=args.views, segment=args.segment, max_people=args.max_people,
                         reference_views=args.reference_views, inversion=inv)
     methods.check_positive("threads", args.threads)

@@ -30,7 +30,8 @@ def test_inversion_recovers_a_known_latent_and_tuning_refines_it():
         images = [gen.synthesize(truth, c, HEAD_POSE)["rgb"].numpy() for c in cams]
     mean = gen.mean_ws()
     cfg = InversionConfig(steps=120, lr=0.05, ray_grid=8, lambda_mean=0.0, check_every=20,
-                          patience=4, pti_steps=40, pti_lr=3e-3, lambda_anchor=0.0)
+                          patience=4, pti_steps=40, pti_lr=3e-3, lambda_anchor=0.0,
+                          loss_space="linear")
     ws, history = invert(gen, images, cams, HEAD_POSE, cfg)
     e_mean, e_inv = _image_error(gen, mean, images, cams), _image_error(gen, ws, images, cams)
     assert e_inv < 0.2 * e_mean, (e_mean, e_inv)
@@ -52,6 +53,47 @@ def test_inversion_recovers_a_known_latent_and_tuning_refines_it():
     tuned, pti_history = pivotal_tuning(gen, ws, images, cams, HEAD_POSE, cfg)
     assert _image_error(tuned, ws, images, cams) < 0.8 * _image_error(gen, ws, images, cams)
     assert pti_history and all(torch.equal(before[k], v) for k, v in gen.state_dict().items())
+
+
+def test_the_srgb_loss_is_the_error_of_encoded_colours_and_inverts_as_well():
+    from pica_mi.capture.images import linear_to_srgb
+    from pica_mi.prior.invert import InversionConfig, _ray_loss, _targets, invert
+
+    gen = _triplane(seed=1)
+    cams = [ring_camera("a", -0.3), ring_camera("b", 0.35)]
+    g = torch.Generator().manual_seed(5)
+    truth = gen.mean_ws() + 0.8 * torch.randn(gen.num_ws, gen.latent_dim, generator=g)
+    with torch.no_grad():
+        images = [gen.synthesize(truth, c, HEAD_POSE)["rgb"].numpy() for c in cams]
+    renders = []
+
+    class Recording:                               # the rays _ray_loss rendered, kept
+        def synthesize(self, *args, **kwargs):
+            out = gen.synthesize(*args, **kwargs)
+            renders.append((out["rgb"].detach().numpy(), kwargs["pixels"]))
+            return out
+
+    mean = gen.mean_ws()
+    got, want = {}, {}
+    encode = {"linear": lambda x: x, "srgb": linear_to_srgb}
+    for space in ("linear", "srgb"):
+        with torch.no_grad():
+            got[space] = float(_ray_loss(Recording(), mean, _targets(images[:1], None, "cpu"),
+                                         cams[:1], HEAD_POSE, np.random.default_rng(0), 8,
+                                         space))
+        rgb, pixels = renders[-1]
+        truth = images[0].reshape(-1, 3)[pixels.astype(np.int64)]
+        want[space] = float(((encode[space](rgb) - encode[space](truth)) ** 2).mean())
+    assert got["srgb"] == pytest.approx(want["srgb"], rel=1e-4)
+    assert got["linear"] == pytest.approx(want["linear"], rel=1e-4)
+    assert got["srgb"] != pytest.approx(got["linear"], rel=0.05)
+    cfg = InversionConfig(steps=120, lr=0.05, ray_grid=8, lambda_mean=0.0, check_every=20,
+                          patience=4)
+    assert cfg.loss_space == "srgb"                   # the default
+    ws, _ = invert(gen, images, cams, HEAD_POSE, cfg)
+    assert _image_error(gen, ws, images, cams) < 0.2 * _image_error(gen, mean, images, cams)
+    with pytest.raises(ValueError, match="loss_space"):
+        InversionConfig(loss_space="log")
 
 
 def test_the_stopping_rule_stops_on_a_plateau_only():

@@ -1,0 +1,48 @@
+#!/usr/bin/env bash
+# HFA-GP with twice the steps: the RGB and audio drivers of the "both changes" runs
+# (fine-tuning from the start, the squared error on sRGB) fitted for 8,000 steps instead of
+# 4,000, on the seed-1 talking-head video and the default prior; then `report monocular`
+# against the first RGB run (the studies' reference, which has its checkpoint) and the
+# lip-sync measure of the audio run. Writes docs/results/monocular/studies/steps/.
+#
+#   bash scripts/hfagp_steps.sh            # ~45 min a fit, the two side by side on 2 cores
+#
+# Needs out/th_seed1:  pica-mi synth --preset talking-head --size 128 --seed 1 --styles on
+#                      --hair-volume on --out out/th_seed1
+set -euo pipefail
+cd "$(dirname "$0")/.."
+PM=${PM:-.venv/bin/pica-mi}
+PY=${PY:-.venv/bin/python}
+VIDEO=${VIDEO:-out/th_seed1}
+PRIOR=${PRIOR:-docs/results/prior/full}
+RUNS=${RUNS:-out/hfagp_steps}
+RECORD=${RECORD:-docs/results/monocular/studies/steps}
+ITERS=${ITERS:-8000}
+mkdir -p "$RUNS" "$RECORD"
+
+fit() {  # NAME SETTING...
+  local name=$1; shift
+  if [ -f "$RUNS/$name/summary.json" ]; then return; fi
+  local resume=()
+  [ -f "$RUNS/$name/monocular.json" ] && resume=(--resume)
+  "$PM" fit monocular --video "$VIDEO" --prior "$PRIOR" --out "$RUNS/$name" --threads 1 \
+    --log-every 20 --checkpoint-every 250 --image-every 1000 --quiet \
+    --finetune-from 0 --loss-space srgb --iters "$ITERS" "${resume[@]}" "$@" \
+    > "$RUNS/$name.log" 2>&1
+  "$PY" benchmarks/run_summary.py "$RUNS/$name" --json "$RUNS/$name/summary.json"
+}
+
+fit rgb_8k &
+fit audio_8k --driver audio &
+wait
+
+"$PM" report monocular two-stage-linear-4k=docs/results/monocular/rgb \
+  ftstart-sRGB-8k="$RUNS/rgb_8k" audio-ftstart-sRGB-8k="$RUNS/audio_8k" \
+  --capture "$VIDEO" --out "$RECORD" --threads 2 --quiet
+"$PY" benchmarks/lip_sync.py --video "$VIDEO" --rgb "$RUNS/rgb_8k" --audio "$RUNS/audio_8k" \
+  --out "$RUNS/lips" --json "$RECORD/lip_sync.json" --figure "$RECORD/lip_sync.png" --threads 2
+for name in rgb_8k audio_8k; do
+  mkdir -p "$RECORD/runs/$name"
+  cp "$RUNS/$name"/{monocular.json,trainer.json,metrics.jsonl,summary.json,basis_init.json} \
+    "$RECORD/runs/$name/"
+done
