@@ -19,15 +19,21 @@ def _image_error(gen, ws, images, cams):
                               .mean() for img, c in zip(images, cams)]))
 
 
-def test_inversion_recovers_a_known_latent_and_tuning_refines_it():
-    from pica_mi.prior.invert import InversionConfig, invert, pivotal_tuning
-
+def _known_head():
+    """A random prior, two cameras, a latent away from its mean and that latent's images."""
     gen = _triplane(seed=1)
     cams = [ring_camera("a", -0.3), ring_camera("b", 0.35)]
     g = torch.Generator().manual_seed(5)
     truth = gen.mean_ws() + 0.8 * torch.randn(gen.num_ws, gen.latent_dim, generator=g)
     with torch.no_grad():
         images = [gen.synthesize(truth, c, HEAD_POSE)["rgb"].numpy() for c in cams]
+    return gen, cams, truth, images
+
+
+def test_inversion_recovers_a_known_latent_and_tuning_refines_it():
+    from pica_mi.prior.invert import InversionConfig, invert, pivotal_tuning
+
+    gen, cams, truth, images = _known_head()
     mean = gen.mean_ws()
     cfg = InversionConfig(steps=120, lr=0.05, ray_grid=8, lambda_mean=0.0, check_every=20,
                           patience=4, pti_steps=40, pti_lr=3e-3, lambda_anchor=0.0,
@@ -59,12 +65,7 @@ def test_the_srgb_loss_is_the_error_of_encoded_colours_and_inverts_as_well():
     from pica_mi.capture.images import linear_to_srgb
     from pica_mi.prior.invert import InversionConfig, _ray_loss, _targets, invert
 
-    gen = _triplane(seed=1)
-    cams = [ring_camera("a", -0.3), ring_camera("b", 0.35)]
-    g = torch.Generator().manual_seed(5)
-    truth = gen.mean_ws() + 0.8 * torch.randn(gen.num_ws, gen.latent_dim, generator=g)
-    with torch.no_grad():
-        images = [gen.synthesize(truth, c, HEAD_POSE)["rgb"].numpy() for c in cams]
+    gen, cams, _, images = _known_head()
     renders = []
 
     class Recording:                               # the rays _ray_loss rendered, kept
