@@ -5,7 +5,7 @@
 # against the first RGB run (the studies' reference, which has its checkpoint) and the
 # lip-sync measure of the audio run. Writes docs/results/monocular/studies/steps/.
 #
-#   bash scripts/hfagp_steps.sh            # ~45 min a fit, the two side by side on 2 cores
+#   bash scripts/hfagp_steps.sh     # 50-54 min a fit, the two side by side on 2 cores
 #
 # Needs out/th_seed1:  pica-mi synth --preset talking-head --size 128 --seed 1 --styles on
 #                      --hair-volume on --out out/th_seed1
@@ -41,8 +41,11 @@ wait
   --capture "$VIDEO" --out "$RECORD" --threads 2 --quiet
 "$PY" benchmarks/lip_sync.py --video "$VIDEO" --rgb "$RUNS/rgb_8k" --audio "$RUNS/audio_8k" \
   --out "$RUNS/lips" --json "$RECORD/lip_sync.json" --figure "$RECORD/lip_sync.png" --threads 2
-for name in rgb_8k audio_8k; do
-  mkdir -p "$RECORD/runs/$name"
-  cp "$RUNS/$name"/{monocular.json,trainer.json,metrics.jsonl,summary.json,basis_init.json} \
+for name in rgb_8k audio_8k; do   # the record: run files, metrics, final weights in float16
+  mkdir -p "$RECORD/runs/$name/checkpoints"
+  cp "$RUNS/$name"/{monocular.json,trainer.json,metrics.jsonl,summary.json,basis_init.json,loss.png} \
     "$RECORD/runs/$name/"
+  "$PY" -m pica_mi.train.export "$RUNS/$name/checkpoints/step_$(printf %08d "$ITERS").pt" \
+    "$RECORD/runs/$name/checkpoints/step_$(printf %08d "$ITERS").pt"
+  sed -i "s|$PWD/||g" "$RECORD/runs/$name/monocular.json"
 done

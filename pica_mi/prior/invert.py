@@ -95,8 +95,7 @@ def _targets(images, backgrounds, device):
     return out
 
 
-def _ray_loss(generator, ws, targets, cameras, head_pose, rng, ray_grid,
-              loss_space="linear"):
+def _ray_loss(generator, ws, targets, cameras, head_pose, rng, ray_grid, loss_space):
     from pica_mi.capture.images import srgb_torch
     from pica_mi.pva.method import grid_pixels
 
@@ -180,7 +179,7 @@ def pivotal_tuning(generator, ws, images, cameras, head_pose,
     for _ in tqdm(range(cfg.pti_steps), desc="pivotal tuning", unit="step",
                   disable=not progress):
         data = _ray_loss(tuned, ws, targets, cameras, head_pose, rng, cfg.ray_grid,
-                             cfg.loss_space)
+                         cfg.loss_space)
         anchor = sum((p - s).pow(2).sum() for p, s in zip(params, start)) / n
         loss = data + cfg.lambda_anchor * anchor
         opt.zero_grad(set_to_none=True)
