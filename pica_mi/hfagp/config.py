@@ -28,6 +28,11 @@ class MonocularConfig:
             start, -1 never.
         generator_lr_scale: the generator's learning rate in stage two, as a multiple of
             ``lr``.
+        plane_refine: 1, the prior's planes as they are; 2 or 4, the planes upsampled that
+            many times and sharpened by a small CNN that starts at zero and trains with the
+            generator (:class:`~pica_mi.prior.generator.RefinedTriplaneGenerator`): detail
+            finer than the prior's planes, from the video alone.
+        refine_width: the CNN's channels.
         train_frames: train on this many of the video's training frames, the mildest
             (:meth:`MonocularData.extremity`; 0: all).
         loss_space: where the squared error is taken: ``srgb`` (the encoding the images are
@@ -50,6 +55,8 @@ class MonocularConfig:
     no_prior: bool = False
     finetune_from: int = 2000
     generator_lr_scale: float = 0.3
+    plane_refine: int = 1
+    refine_width: int = 32
     train_frames: int = 0
     loss_space: str = "srgb"
     batch_size: int = 4
@@ -82,6 +89,15 @@ class MonocularConfig:
         if self.finetune_from < -1:
             raise ValueError("MonocularConfig.finetune_from must be >= -1 (-1: never), got "
                              f"{self.finetune_from}")
+        if self.plane_refine not in (1, 2, 4):
+            raise ValueError(f"MonocularConfig.plane_refine must be 1, 2 or 4, got "
+                             f"{self.plane_refine}")
+        if self.plane_refine > 1 and self.finetune_from == -1:
+            raise ValueError("MonocularConfig: plane_refine trains with the generator; it "
+                             "needs finetune_from >= 0")
+        if self.refine_width < 1:
+            raise ValueError(f"MonocularConfig.refine_width must be >= 1, got "
+                             f"{self.refine_width}")
         if self.loss_space not in ("linear", "srgb"):
             raise ValueError(f"MonocularConfig.loss_space must be 'linear' or 'srgb', got "
                              f"{self.loss_space!r}")

@@ -91,6 +91,11 @@ def create_run(video_dir, prior_dir, run_dir, cfg: MonocularConfig, progress: bo
     torch.manual_seed(cfg.seed)
     if cfg.no_prior:
         generator = type(generator).from_config(generator.config_dict())
+    if cfg.plane_refine > 1:
+        from pica_mi.prior.generator import RefinedTriplaneGenerator
+
+        generator = RefinedTriplaneGenerator.from_generator(generator, cfg.plane_refine,
+                                                            cfg.refine_width)
     method = MonocularMethod(data, generator, cfg)     # checks the drivers' inputs: fail first
     init = initial_basis(method, cfg, progress)
     run_dir.mkdir(parents=True, exist_ok=True)

@@ -30,6 +30,12 @@ FIT_OPTIONS = (
                  "-1: never)"),
     ConfigOption("--generator-lr-scale", "generator_lr_scale",
                  "the generator's learning rate in stage two, times --lr (default 0.3)"),
+    ConfigOption("--plane-refine", "plane_refine",
+                 "1: the prior's planes as they are (default); 2 or 4: upsampled that many "
+                 "times and sharpened by a small CNN trained with the generator",
+                 choices=(1, 2, 4)),
+    ConfigOption("--refine-width", "refine_width",
+                 "channels of the --plane-refine CNN (default 32)"),
     ConfigOption("--train-frames", "train_frames",
                  "train on the N mildest training frames only (smallest expression and "
                  "head turn; default 0: all)"),

@@ -25,6 +25,10 @@ Generators register their class with :func:`register_generator`; ``prior.json`` 
   feature planes over the head volume; the ``triplane`` field kind of the shared volume
   package decodes them (density and colour) and the ``pica_volume`` integrator renders them
   with its replay backward.
+* :class:`RefinedTriplaneGenerator`: a tri-plane generator whose planes are upsampled and
+  sharpened by a small CNN whose last layer starts at zero (so it starts as the generator it
+  wraps, up to the smoothing of the upsampling); HFA-GP's fine-tuning trains it
+  (``--plane-refine``), the finer planes the coarse prior cannot give.
 * :class:`GlobalCodeGenerator`, the cheap ablation: the layer-mean latent mapped linearly to
   one code vector of the ``global_code`` field (cNeRF's field).
 """
@@ -38,12 +42,14 @@ from pathlib import Path
 
 import torch
 from torch import nn
+from torch.nn import functional as F
 
 from pica_mi.prior.networks import PlaneSynthesis
 from pica_mi.volume.config import GlobalCodeFieldConfig, TriplaneFieldConfig, VolumeConfig
 
 __all__ = ["Generator", "GENERATORS", "register_generator", "generator_class",
-           "TriplaneGeneratorConfig", "TriplaneGenerator", "GlobalCodeGeneratorConfig",
+           "TriplaneGeneratorConfig", "TriplaneGenerator", "RefinedTriplaneGeneratorConfig",
+           "RefinedTriplaneGenerator", "GlobalCodeGeneratorConfig",
            "GlobalCodeGenerator", "save_generator", "load_generator", "PRIOR_FILE"]
 
 PRIOR_FILE = "prior.json"
@@ -218,6 +224,79 @@ class TriplaneGenerator(_VolumeGenerator):
     @classmethod
     def from_config(cls, data: dict) -> TriplaneGenerator:
         return cls(TriplaneGeneratorConfig(**data))
+
+
+# ---------------------------------------------------------------------- refined tri-plane
+@dataclass(frozen=True)
+class RefinedTriplaneGeneratorConfig:
+    """The wrapped generator's configuration ``base``; its planes upsampled ``factor`` times
+    (bilinear) and sharpened by a CNN of three 3x3 convolutions ``width`` channels wide over
+    the three planes' stacked channels, the way the synthesis network writes them."""
+
+    base: TriplaneGeneratorConfig = dataclasses.field(default_factory=TriplaneGeneratorConfig)
+    factor: int = 2
+    width: int = 32
+
+    def __post_init__(self):
+        if isinstance(self.base, dict):
+            object.__setattr__(self, "base", TriplaneGeneratorConfig(**self.base))
+        if self.factor not in (2, 4):
+            raise ValueError(f"RefinedTriplaneGeneratorConfig.factor must be 2 or 4, got "
+                             f"{self.factor}")
+        if self.width < 1:
+            raise ValueError("RefinedTriplaneGeneratorConfig.width must be >= 1")
+
+
+@register_generator
+class RefinedTriplaneGenerator(TriplaneGenerator):
+    """ws -> the base planes (3, C, R, R) -> upsampled (3, C, fR, fR) + CNN residual -> the
+    ``triplane`` field at resolution fR. Its base parameters keep the names of a
+    :class:`TriplaneGenerator`'s (:meth:`from_generator` takes them over), the CNN's are
+    ``refine.*``."""
+
+    def __init__(self, cfg: RefinedTriplaneGeneratorConfig | None = None):
+        cfg = cfg or RefinedTriplaneGeneratorConfig()
+        super().__init__(cfg.base)
+        self.refine_cfg = cfg
+        self.field_cfg = dataclasses.replace(self.field_cfg,
+                                             resolution=cfg.base.plane_resolution * cfg.factor)
+        stacked = 3 * cfg.base.plane_channels
+        self.refine = nn.Sequential(
+            nn.Conv2d(stacked, cfg.width, 3, padding=1), nn.LeakyReLU(0.2),
+            nn.Conv2d(cfg.width, cfg.width, 3, padding=1), nn.LeakyReLU(0.2),
+            nn.Conv2d(cfg.width, stacked, 3, padding=1))
+        nn.init.zeros_(self.refine[-1].weight)
+        nn.init.zeros_(self.refine[-1].bias)
+
+    @classmethod
+    def from_generator(cls, generator: TriplaneGenerator, factor: int = 2, width: int = 32
+                       ) -> RefinedTriplaneGenerator:
+        """``generator`` (its configuration and weights) wrapped, the CNN fresh."""
+        if type(generator) is not TriplaneGenerator:
+            raise ValueError(f"plane refinement wraps a TriplaneGenerator, not a "
+                             f"{type(generator).__name__}")
+        refined = cls(RefinedTriplaneGeneratorConfig(generator.cfg, factor, width))
+        missing, unexpected = refined.load_state_dict(generator.state_dict(), strict=False)
+        if unexpected or not all(k.startswith("refine.") for k in missing):
+            raise RuntimeError(f"plane refinement: weights do not match ({missing}, "
+                               f"{unexpected})")
+        return refined
+
+    def planes(self, ws: torch.Tensor) -> torch.Tensor:
+        """(3, C, fR, fR) refined feature planes of ``ws``."""
+        coarse = super().planes(ws)
+        C, side = coarse.shape[1], coarse.shape[-1] * self.refine_cfg.factor
+        up = F.interpolate(coarse, scale_factor=self.refine_cfg.factor, mode="bilinear",
+                           align_corners=False).reshape(1, 3 * C, side, side)
+        return (up + self.refine(up)).reshape(3, C, side, side)
+
+    def config_dict(self) -> dict:
+        return {"base": dataclasses.asdict(self.refine_cfg.base),
+                "factor": self.refine_cfg.factor, "width": self.refine_cfg.width}
+
+    @classmethod
+    def from_config(cls, data: dict) -> RefinedTriplaneGenerator:
+        return cls(RefinedTriplaneGeneratorConfig(**data))
 
 
 # --------------------------------------------------------------------------- global code

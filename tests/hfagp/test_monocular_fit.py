@@ -243,6 +243,47 @@ def test_the_srgb_loss_is_the_squared_error_of_the_encoded_colours(tiny_video, t
         _method(tiny_video, tiny_prior_dir, loss_space="log")
 
 
+def test_refined_planes_are_recorded_reopened_and_trained(tiny_video, tiny_prior_dir, tmp_path):
+    """``plane_refine``: the run wraps the prior's generator (recorded by class name, so that
+    the run reopens with it), starts at the prior's render up to the upsampling's smoothing,
+    and a step from the start of stage two reaches the CNN; without stage two it is refused."""
+    import torch
+
+    from pica_mi.hfagp.config import MonocularConfig
+    from pica_mi.hfagp.run import create_run, open_run
+    from pica_mi.prior.generator import RefinedTriplaneGenerator, load_generator
+
+    cfg = MonocularConfig(k=3, batch_size=2, ray_grid=4, encoder_size=16, basis_init="random",
+                          finetune_from=0, plane_refine=2, refine_width=4)
+    run = tmp_path / "run"
+    method = create_run(tiny_video, tiny_prior_dir, run, cfg, progress=False)
+    gen = method.model.generator
+    info = json.loads((run / "monocular.json").read_text())
+    assert info["generator"] == "RefinedTriplaneGenerator"
+    assert info["generator_config"]["factor"] == 2 and gen.field_cfg.resolution == 16
+    prior = load_generator(tiny_prior_dir)
+    fr = method.data.train_frames[0]
+    ws = method.driver_ws("rgb", fr).detach()
+    with torch.no_grad():
+        cam = method.data.capture.camera(method.data.camera_id)
+        coarse = prior.synthesize(ws, cam, method.data.head_pose(fr))["rgb"]
+        fine = gen.synthesize(ws, cam, method.data.head_pose(fr))["rgb"]
+    assert float((coarse - fine).abs().mean()) < 0.05 * float(coarse.abs().mean())
+
+    out = method.training_step(1, np.random.default_rng(0))
+    out["loss"].backward()
+    grad = gen.refine[-1].weight.grad
+    assert grad is not None and float(grad.abs().max()) > 0
+    again = open_run(run, load_weights=False)          # from init.pt, as a fresh fit's resume
+    assert isinstance(again.model.generator, RefinedTriplaneGenerator)
+    for k, v in method.model.state_dict().items():
+        assert torch.equal(v, again.model.state_dict()[k]), k
+    with pytest.raises(ValueError, match="plane_refine trains with the generator"):
+        MonocularConfig(plane_refine=2, finetune_from=-1)
+    with pytest.raises(ValueError, match="plane_refine must be 1, 2 or 4"):
+        MonocularConfig(plane_refine=3)
+
+
 @pytest.mark.skipif(not __import__("torch").distributed.is_available(),
                     reason="no torch.distributed")
 def test_two_processes_match_one_process_with_the_same_global_batch(tiny_video, tiny_prior_dir,

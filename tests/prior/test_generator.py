@@ -36,7 +36,18 @@ def _global_code(seed=0):
         density_init=0.0, half_extent_mm=200.0))
 
 
-@pytest.mark.parametrize("make", [_triplane, _global_code])
+def _refined(seed=0):
+    """A refined tri-plane generator whose CNN has left its zero start (so that every weight
+    gets a gradient)."""
+    from pica_mi.prior import RefinedTriplaneGenerator
+
+    gen = RefinedTriplaneGenerator.from_generator(_triplane(seed), factor=2, width=6)
+    with torch.no_grad():
+        gen.refine[-1].weight.normal_(0, 0.05)
+    return gen
+
+
+@pytest.mark.parametrize("make", [_triplane, _global_code, _refined])
 def test_generator_interface_shapes_pixels_and_gradients(make):
     gen = make()
     cam = ring_camera("g", 0.2)
@@ -113,3 +124,72 @@ def test_save_and_load_by_class_name_and_bad_priors(tmp_path):
 
     with pytest.raises(ValueError, match="power of two"):
         PlaneSynthesis(8, 12, 4, 8)
+
+
+def test_the_refined_generator_starts_as_the_one_it_wraps_and_reloads(tmp_path):
+    """Upsampled planes with a zero residual at the start: the render differs from the coarse
+    generator's only by the smoothing of the upsampling; its parameters keep the wrapped
+    generator's names and values; it saves and loads by class name."""
+    import torch.nn.functional as F
+
+    from pica_mi.prior import (GlobalCodeGenerator, RefinedTriplaneGenerator,
+                               RefinedTriplaneGeneratorConfig)
+    from pica_mi.prior.generator import load_generator, save_generator
+
+    coarse = _triplane()
+    gen = RefinedTriplaneGenerator.from_generator(coarse, factor=2, width=6)
+    ws = coarse.mean_ws() + 0.4 * torch.randn(coarse.num_ws, coarse.latent_dim)
+    with torch.no_grad():
+        planes = gen.planes(ws)
+        assert planes.shape == (3, 4, 16, 16) and gen.field_cfg.resolution == 16
+        torch.testing.assert_close(planes, F.interpolate(coarse.planes(ws), scale_factor=2,
+                                                         mode="bilinear", align_corners=False))
+        cam = ring_camera("g", 0.2)
+        a = coarse.synthesize(ws, cam, HEAD_POSE, seed=2)
+        b = gen.synthesize(ws, cam, HEAD_POSE, seed=2)
+    rgb_a, rgb_b = a["rgb"].numpy(), b["rgb"].numpy()
+    assert float(np.abs(rgb_a - rgb_b).mean()) < 0.05 * float(np.abs(rgb_a).mean())
+    assert np.abs(rgb_a - rgb_b).max() > 0                # really rendered at the finer planes
+    shared = coarse.state_dict()
+    for k, v in gen.state_dict().items():
+        assert k.startswith("refine.") or torch.equal(v, shared[k]), k
+
+    save_generator(gen, tmp_path / "refined")
+    back = load_generator(tmp_path / "refined", expect="RefinedTriplaneGenerator")
+    assert back.config_dict() == gen.config_dict() and back.refine_cfg.factor == 2
+    with torch.no_grad():
+        np.testing.assert_array_equal(back.planes(ws).numpy(), planes.numpy())
+    with pytest.raises(ValueError, match="wraps a TriplaneGenerator, not a GlobalCodeGenerator"):
+        RefinedTriplaneGenerator.from_generator(_global_code())
+    with pytest.raises(ValueError, match="factor must be 2 or 4"):
+        RefinedTriplaneGeneratorConfig(factor=3)
+    assert isinstance(_global_code(), GlobalCodeGenerator)
+
+
+def test_the_refinement_gradient_matches_finite_differences():
+    """Through the CNN, the planes' bridge into Dr.Jit and the volume render: d(loss)/d(the
+    CNN's weights) against central differences."""
+    gen = _refined()
+    cam = ring_camera("g", -0.2)
+    weights = torch.randn(cam.height, cam.width, 3, generator=torch.Generator().manual_seed(3))
+    ws = gen.mean_ws() + 0.3 * torch.randn(gen.num_ws, gen.latent_dim,
+                                           generator=torch.Generator().manual_seed(5))
+
+    def loss():
+        return (gen.synthesize(ws, cam, HEAD_POSE, seed=1)["rgb"].double() * weights).sum()
+
+    gen.zero_grad()
+    loss().backward()
+    # the first layer's step is smaller: a leaky ReLU's kink lies near
+    for param, index, eps in [(gen.refine[-1].bias, (1,), 2e-2),
+                              (gen.refine[-1].weight, (5, 2, 1, 1), 2e-2),
+                              (gen.refine[0].weight, (3, 7, 1, 0), 5e-3)]:
+        grad = float(param.grad[index])
+        with torch.no_grad():
+            param[index] += eps
+            plus = float(loss())
+            param[index] -= 2 * eps
+            minus = float(loss())
+            param[index] += eps
+        fd = (plus - minus) / (2 * eps)
+        assert abs(grad) > 1e-2 and fd == pytest.approx(grad, rel=3e-2), index
