@@ -113,8 +113,8 @@ def figures(video: Path, out: Path, record: dict, path: Path) -> None:
         for k in (int(np.argmin(jaw)), int(np.argmax(jaw))):
             mask = cap.mask(clip, frames[k], main_camera)
             ys, xs = np.nonzero(mask > 0.5)
-            y0 = int(ys.min() + 0.55 * (ys.max() - ys.min()))
-            y1 = int(ys.min() + 0.92 * (ys.max() - ys.min()))
+            y0 = int(ys.min() + 0.40 * (ys.max() - ys.min()))
+            y1 = int(ys.min() + 0.72 * (ys.max() - ys.min()))
             xc, half = int(xs.mean()), int(0.3 * (xs.max() - xs.min()))
             crop = (slice(y0, y1), slice(max(0, xc - half), xc + half))
             row = [cap.image(clip, frames[k], main_camera)[crop]]

@@ -11,29 +11,13 @@
 #                      --hair-volume on --out out/th_seed1
 set -euo pipefail
 cd "$(dirname "$0")/.."
-PM=${PM:-.venv/bin/pica-mi}
-PY=${PY:-.venv/bin/python}
-VIDEO=${VIDEO:-out/th_seed1}
-PRIOR=${PRIOR:-docs/results/prior/full}
 RUNS=${RUNS:-out/hfagp_steps}
 RECORD=${RECORD:-docs/results/monocular/studies/steps}
-ITERS=${ITERS:-8000}
+source scripts/hfagp_lib.sh
 mkdir -p "$RUNS" "$RECORD"
 
-fit() {  # NAME SETTING...
-  local name=$1; shift
-  if [ -f "$RUNS/$name/summary.json" ]; then return; fi
-  local resume=()
-  [ -f "$RUNS/$name/monocular.json" ] && resume=(--resume)
-  "$PM" fit monocular --video "$VIDEO" --prior "$PRIOR" --out "$RUNS/$name" --threads 1 \
-    --log-every 20 --checkpoint-every 250 --image-every 1000 --quiet \
-    --finetune-from 0 --loss-space srgb --iters "$ITERS" "${resume[@]}" "$@" \
-    > "$RUNS/$name.log" 2>&1
-  "$PY" benchmarks/run_summary.py "$RUNS/$name" --json "$RUNS/$name/summary.json"
-}
-
-fit rgb_8k &
-fit audio_8k --driver audio &
+hfagp_fit rgb_8k --finetune-from 0 --loss-space srgb &
+hfagp_fit audio_8k --finetune-from 0 --loss-space srgb --driver audio &
 wait
 
 "$PM" report monocular two-stage-linear-4k=docs/results/monocular/rgb \
@@ -41,11 +25,5 @@ wait
   --capture "$VIDEO" --out "$RECORD" --threads 2 --quiet
 "$PY" benchmarks/lip_sync.py --video "$VIDEO" --rgb "$RUNS/rgb_8k" --audio "$RUNS/audio_8k" \
   --out "$RUNS/lips" --json "$RECORD/lip_sync.json" --figure "$RECORD/lip_sync.png" --threads 2
-for name in rgb_8k audio_8k; do   # the record: run files, metrics, final weights in float16
-  mkdir -p "$RECORD/runs/$name/checkpoints"
-  cp "$RUNS/$name"/{monocular.json,trainer.json,metrics.jsonl,summary.json,basis_init.json,loss.png} \
-    "$RECORD/runs/$name/"
-  "$PY" -m pica_mi.train.export "$RUNS/$name/checkpoints/step_$(printf %08d "$ITERS").pt" \
-    "$RECORD/runs/$name/checkpoints/step_$(printf %08d "$ITERS").pt"
-  sed -i "s|$PWD/||g" "$RECORD/runs/$name/monocular.json"
-done
+hfagp_keep rgb_8k
+hfagp_keep audio_8k

@@ -33,6 +33,8 @@ class MonocularConfig:
             generator (:class:`~pica_mi.prior.generator.RefinedTriplaneGenerator`): detail
             finer than the prior's planes, from the video alone.
         refine_width: the CNN's channels.
+        refine_lr_scale: the CNN's learning rate as a multiple of the generator's (the
+            generator freshly initialised, ``no_prior``, needs less than 1 to keep it alive).
         train_frames: train on this many of the video's training frames, the mildest
             (:meth:`MonocularData.extremity`; 0: all).
         loss_space: where the squared error is taken: ``srgb`` (the encoding the images are
@@ -57,6 +59,7 @@ class MonocularConfig:
     generator_lr_scale: float = 0.3
     plane_refine: int = 1
     refine_width: int = 32
+    refine_lr_scale: float = 1.0
     train_frames: int = 0
     loss_space: str = "srgb"
     batch_size: int = 4
@@ -95,6 +98,9 @@ class MonocularConfig:
         if self.plane_refine > 1 and self.finetune_from == -1:
             raise ValueError("MonocularConfig: plane_refine trains with the generator; it "
                              "needs finetune_from >= 0")
+        if self.refine_lr_scale <= 0:
+            raise ValueError(f"MonocularConfig.refine_lr_scale must be > 0, got "
+                             f"{self.refine_lr_scale}")
         if self.refine_width < 1:
             raise ValueError(f"MonocularConfig.refine_width must be >= 1, got "
                              f"{self.refine_width}")
@@ -115,6 +121,14 @@ class MonocularConfig:
             if self.lpips_patch < side:
                 raise ValueError(f"MonocularConfig.lpips_patch must be >= {side} for LPIPS-"
                                  f"{self.lpips_net}, got {self.lpips_patch}")
+
+    def param_groups(self) -> dict[str, float]:
+        """The optimiser groups' learning-rate multipliers: the generator's, and the
+        refinement CNN's where it has its own rate."""
+        groups = {"generator.": self.generator_lr_scale}
+        if self.plane_refine > 1 and self.refine_lr_scale != 1.0:
+            groups["generator.refine."] = self.generator_lr_scale * self.refine_lr_scale
+        return groups
 
     def finetunes(self, step: int) -> bool:
         """Whether the generator trains at ``step`` (1-based)."""

@@ -25,6 +25,7 @@ from pica_mi.hfagp.basis import PersonalBasis
 from pica_mi.hfagp.config import MonocularConfig
 from pica_mi.hfagp.datamanager import Frame, MonocularData
 from pica_mi.hfagp.encoders import make_encoder
+from pica_mi.prior.generator import RefinedTriplaneGenerator
 
 __all__ = ["MonocularModel", "MonocularMethod"]
 
@@ -47,7 +48,9 @@ class MonocularModel(nn.Module):
 
 class MonocularMethod:
     """A monocular video, the prior's generator and a :class:`MonocularConfig`, as the
-    trainer's method."""
+    trainer's method. With ``cfg.plane_refine`` > 1 a plain tri-plane generator is wrapped
+    in a :class:`~pica_mi.prior.generator.RefinedTriplaneGenerator` (a run reopened from its
+    record comes refined already)."""
 
     def __init__(self, data: MonocularData, generator: nn.Module, cfg: MonocularConfig):
         self.cfg, self.data = cfg, data
@@ -56,6 +59,9 @@ class MonocularMethod:
         for driver in cfg.drivers:
             data.check_driver(driver)
         self.device = pica_mi.device()
+        if cfg.plane_refine > 1 and not isinstance(generator, RefinedTriplaneGenerator):
+            generator = RefinedTriplaneGenerator.from_generator(generator, cfg.plane_refine,
+                                                                cfg.refine_width)
         self.model = MonocularModel(generator, cfg, len(data.coefficient_names)).to(self.device)
         self.samples_per_step = cfg.batch_size * cfg.ray_grid ** 2
         self.lpips = None
@@ -72,7 +78,8 @@ class MonocularMethod:
     def lr_scales(self, step: int) -> dict[str, float]:
         """Learning-rate multipliers of the optimiser groups at ``step``: the generator's is
         0 in stage one."""
-        return {"generator.": 1.0 if self.cfg.finetunes(step) else 0.0}
+        on = 1.0 if self.cfg.finetunes(step) else 0.0
+        return {group: on for group in self.cfg.param_groups()}
 
     def _stage(self, step: int) -> None:
         self.model.generator.requires_grad_(self.cfg.finetunes(step))

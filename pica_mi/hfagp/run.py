@@ -91,11 +91,6 @@ def create_run(video_dir, prior_dir, run_dir, cfg: MonocularConfig, progress: bo
     torch.manual_seed(cfg.seed)
     if cfg.no_prior:
         generator = type(generator).from_config(generator.config_dict())
-    if cfg.plane_refine > 1:
-        from pica_mi.prior.generator import RefinedTriplaneGenerator
-
-        generator = RefinedTriplaneGenerator.from_generator(generator, cfg.plane_refine,
-                                                            cfg.refine_width)
     method = MonocularMethod(data, generator, cfg)     # checks the drivers' inputs: fail first
     init = initial_basis(method, cfg, progress)
     run_dir.mkdir(parents=True, exist_ok=True)
@@ -105,7 +100,8 @@ def create_run(video_dir, prior_dir, run_dir, cfg: MonocularConfig, progress: bo
     atomic_write_text(run_dir / RUN_FILE, json.dumps({
         "format": "pica-mi monocular", "version": 1, "method": "monocular",
         "video": os.fspath(Path(video_dir).resolve()),
-        "prior": os.fspath(Path(prior_dir).resolve()), **generator_record(generator),
+        "prior": os.fspath(Path(prior_dir).resolve()),
+        **generator_record(method.model.generator),
         "data": data_signature(data.capture), "video_data": data.describe(),
         "basis_init": init["basis_init"], "seed": cfg.seed, "config": cfg.to_json()},
         indent=1))

@@ -36,6 +36,8 @@ FIT_OPTIONS = (
                  choices=(1, 2, 4)),
     ConfigOption("--refine-width", "refine_width",
                  "channels of the --plane-refine CNN (default 32)"),
+    ConfigOption("--refine-lr-scale", "refine_lr_scale",
+                 "the --plane-refine CNN's learning rate, times the generator's (default 1)"),
     ConfigOption("--train-frames", "train_frames",
                  "train on the N mildest training frames only (smallest expression and "
                  "head turn; default 0: all)"),
@@ -104,7 +106,7 @@ def open_run(run_dir, data_dir=None, load_weights: bool = True, progress: bool =
 
 def trainer_options(cfg: MonocularConfig) -> dict:
     return {"iters": cfg.iters, "lr": cfg.lr, "lr_final": cfg.lr_final,
-            "param_groups": {"generator.": cfg.generator_lr_scale}}
+            "param_groups": cfg.param_groups()}
 
 
 def eval_items(method, split: str, args=None) -> list:

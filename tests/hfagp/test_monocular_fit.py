@@ -284,6 +284,39 @@ def test_refined_planes_are_recorded_reopened_and_trained(tiny_video, tiny_prior
         MonocularConfig(plane_refine=3)
 
 
+def test_the_refinement_cnn_gets_its_own_learning_rate_and_stage(tiny_video, tiny_prior_dir,
+                                                                   tmp_path):
+    """``refine_lr_scale``: the CNN an optimiser group of its own at that multiple of the
+    generator's rate, frozen in stage one with it; at 1 no group of its own (the refined runs'
+    optimiser, as recorded)."""
+    from pica_mi.hfagp.config import MonocularConfig
+    from pica_mi.hfagp.spec import trainer_options
+    from pica_mi.prior.generator import RefinedTriplaneGenerator
+    from pica_mi.train import Trainer, TrainerConfig
+
+    assert MonocularConfig(plane_refine=2).param_groups() == {"generator.": 0.3}
+    assert MonocularConfig(refine_lr_scale=0.1).param_groups() == {"generator.": 0.3}
+    with pytest.raises(ValueError, match="refine_lr_scale must be > 0"):
+        MonocularConfig(refine_lr_scale=0.0)
+    method = _method(tiny_video, tiny_prior_dir, finetune_from=1, plane_refine=2,
+                     refine_width=4, refine_lr_scale=0.1)
+    gen = method.model.generator
+    assert isinstance(gen, RefinedTriplaneGenerator) and gen.refine_cfg.width == 4
+    assert method.lr_scales(1) == {"generator.": 0.0, "generator.refine.": 0.0}
+    assert method.lr_scales(2) == {"generator.": 1.0, "generator.refine.": 1.0}
+    opts = trainer_options(method.cfg)
+    trainer = Trainer(tmp_path / "run", method, TrainerConfig(
+        iters=1, lr=opts["lr"], param_groups=opts["param_groups"], progress=False,
+        image_every=0))
+    trainer.optimizer = trainer.build_optimizer()
+    lrs = {g["group"]: g["lr"] for g in trainer.optimizer.param_groups}
+    assert lrs["generator.refine."] == pytest.approx(opts["lr"] * 0.03)
+    assert lrs["generator."] == pytest.approx(opts["lr"] * 0.3)
+    refine = {id(p) for p in gen.refine.parameters()}
+    groups = {g["group"]: {id(p) for p in g["params"]} for g in trainer.optimizer.param_groups}
+    assert groups["generator.refine."] == refine and not groups["generator."] & refine
+
+
 @pytest.mark.skipif(not __import__("torch").distributed.is_available(),
                     reason="no torch.distributed")
 def test_two_processes_match_one_process_with_the_same_global_batch(tiny_video, tiny_prior_dir,
