@@ -1,9 +1,11 @@
 #!/usr/bin/env bash
-# The no-prior baseline at the refined-plane settings of scripts/hfagp_refine.sh (fine-tuning
-# from the start, the squared error on sRGB, --plane-refine 2, 8,000 steps): the same
-# generator freshly initialised, at the method's generator learning rate (0.3 x) and at the
-# full one (1 x, in case a generator trained from scratch wants more); then `report monocular`
-# of the refined RGB run against both, off view where the prior has to earn its place.
+# The no-prior baseline at the settings of scripts/hfagp_refine.sh (fine-tuning from the
+# start, the squared error on sRGB, 8,000 steps), as well as it trains: with
+# --plane-refine 2 at the method's learning rates a freshly initialised generator stops
+# learning within 40 steps (every ray's gradient vanishes; the record's dead/ folder), so the
+# baseline runs without the refinement, and with it at a tenth of the generator's learning
+# rate (--refine-lr-scale 0.1). Then `report monocular` of the refined RGB run against both:
+# off view is where the prior has to earn its place.
 # Writes docs/results/monocular/studies/refine_noprior/.
 #
 #   bash scripts/hfagp_refine_noprior.sh    # after scripts/hfagp_refine.sh (its RGB run)
@@ -26,19 +28,19 @@ fit() {  # NAME SETTING...
   [ -f "$RUNS/$name/monocular.json" ] && resume=(--resume)
   "$PM" fit monocular --video "$VIDEO" --prior "$PRIOR" --out "$RUNS/$name" --threads 1 \
     --log-every 20 --checkpoint-every 250 --image-every 1000 --quiet --no-prior \
-    --finetune-from 0 --loss-space srgb --plane-refine 2 --iters "$ITERS" "${resume[@]}" "$@" \
+    --finetune-from 0 --loss-space srgb --iters "$ITERS" "${resume[@]}" "$@" \
     > "$RUNS/$name.log" 2>&1
   "$PY" benchmarks/run_summary.py "$RUNS/$name" --json "$RUNS/$name/summary.json"
 }
 
-fit noprior_refine2 &
-fit noprior_refine2_lr1 --generator-lr-scale 1 &
+fit noprior_8k &
+fit noprior_refine2_lr01 --plane-refine 2 --refine-lr-scale 0.1 &
 wait
 
-"$PM" report monocular refine2-8k="$METHOD" no-prior-refine2-8k="$RUNS/noprior_refine2" \
-  no-prior-refine2-8k-lr1="$RUNS/noprior_refine2_lr1" --capture "$VIDEO" --out "$RECORD" \
+"$PM" report monocular refine2-8k="$METHOD" no-prior-8k="$RUNS/noprior_8k" \
+  no-prior-refine2-lr0.1-8k="$RUNS/noprior_refine2_lr01" --capture "$VIDEO" --out "$RECORD" \
   --threads 2 --quiet
-for name in noprior_refine2 noprior_refine2_lr1; do   # run files, metrics, final weights
+for name in noprior_8k noprior_refine2_lr01; do   # run files, metrics, final weights
   mkdir -p "$RECORD/runs/$name/checkpoints"
   cp "$RUNS/$name"/{monocular.json,trainer.json,metrics.jsonl,summary.json,basis_init.json,loss.png} \
     "$RECORD/runs/$name/"
