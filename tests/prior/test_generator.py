@@ -132,8 +132,7 @@ def test_the_refined_generator_starts_as_the_one_it_wraps_and_reloads(tmp_path):
     generator's names and values; it saves and loads by class name."""
     import torch.nn.functional as F
 
-    from pica_mi.prior import (GlobalCodeGenerator, RefinedTriplaneGenerator,
-                               RefinedTriplaneGeneratorConfig)
+    from pica_mi.prior import RefinedTriplaneGenerator, RefinedTriplaneGeneratorConfig
     from pica_mi.prior.generator import load_generator, save_generator
 
     coarse = _triplane()
@@ -163,7 +162,6 @@ def test_the_refined_generator_starts_as_the_one_it_wraps_and_reloads(tmp_path):
         RefinedTriplaneGenerator.from_generator(_global_code())
     with pytest.raises(ValueError, match="factor must be 2 or 4"):
         RefinedTriplaneGeneratorConfig(factor=3)
-    assert isinstance(_global_code(), GlobalCodeGenerator)
 
 
 def test_the_refinement_gradient_matches_finite_differences():
